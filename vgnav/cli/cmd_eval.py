@@ -1,0 +1,71 @@
+"""``vgnav eval EST GT``: evaluate an estimated trajectory against ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from vgnav.errors import VgnavError
+from vgnav.io.tum import read_cov_csv
+from vgnav.metrics import Alignment, evaluate, format_report, load_trajectory
+from vgnav.metrics.stats import SUCCESS_THRESHOLD_M
+
+
+def _positive_or_inf(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not value > 0:  # also rejects NaN
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``eval`` subcommand."""
+    p = subparsers.add_parser(
+        "eval", help="evaluate an estimated trajectory against ground truth",
+        description="Associate EST with GT in time (GT interpolated at EST times) and "
+                    "report position RMSE (MLE), mean/median/max, per-axis errors, success "
+                    "rate, ATE after alignment, RPE, integrated squared error and NEES. "
+                    "See docs/evaluation.md.")
+    p.add_argument("est", type=Path, metavar="EST",
+                   help="estimated trajectory: TUM file (t x y z qx qy qz qw, quaternion "
+                        "xyzw), EuRoC ground-truth CSV or flight directory")
+    p.add_argument("gt", type=Path, metavar="GT",
+                   help="ground truth: flight directory "
+                        "(mav0/state_groundtruth_estimate0/data.csv), that CSV, or a TUM file")
+    p.add_argument("--align", choices=[a.value for a in Alignment], default=Alignment.SE3.value,
+                   help="alignment before ATE/RPE: none, se3 / sim3 (Umeyama), affine "
+                        "(general 3x3 A + b least squares, for unscaled monocular SLAM) or "
+                        "affine-axis (per-axis scale + offset) (default: %(default)s)")
+    p.add_argument("--cov", type=Path, metavar="FILE",
+                   help="position-covariance CSV of EST (#t [s],c_xx,c_xy,c_xz,c_yy,c_yz,c_zz, "
+                        "m^2, world ENU) to compute NEES")
+    p.add_argument("--max-gap", type=_positive_or_inf, default=1.0, metavar="S",
+                   help="drop EST times inside GT gaps longer than S seconds; 'inf' disables "
+                        "(default: %(default)s)")
+    p.add_argument("--rpe-delta", type=_positive_or_inf, default=1.0, metavar="S",
+                   help="time delta of the relative pose error [s] (default: %(default)s)")
+    p.add_argument("--threshold", type=_positive_or_inf, default=SUCCESS_THRESHOLD_M,
+                   metavar="M", help="success-rate error threshold [m] (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``vgnav eval``; returns the exit status."""
+    if math.isinf(args.rpe_delta):
+        raise VgnavError("--rpe-delta must be finite")
+    est = load_trajectory(args.est)
+    gt = load_trajectory(args.gt)
+    cov = read_cov_csv(args.cov) if args.cov is not None else None
+    report = evaluate(est, gt, Alignment(args.align), max_gap=args.max_gap,
+                      rpe_delta=args.rpe_delta, success_threshold=args.threshold, cov=cov)
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+    else:
+        print(format_report(report))
+    return 0
