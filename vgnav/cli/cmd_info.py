@@ -1,0 +1,37 @@
+"""``vgnav info FLIGHT``: print a summary of a flight directory."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from vgnav.io.flight_reader import read_flight
+from vgnav.io.flight_summary import format_summary, summarize, summary_to_dict
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``info`` subcommand."""
+    p = subparsers.add_parser(
+        "info", help="summarise a flight directory",
+        description="Read and validate a flight directory (EuRoC/ASL layout, see "
+                    "docs/flight-format.md) and print its name, origin, duration and, per "
+                    "sensor, sample count, mean rate, time span and gaps (intervals longer "
+                    "than 2x the median). Times are seconds after the first IMU stamp.")
+    p.add_argument("flight", metavar="FLIGHT",
+                   help="flight directory (the folder holding mav0/)")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary as JSON instead of text")
+    p.add_argument("--no-check-images", action="store_true",
+                   help="do not check that every image listed in cam0/data.csv exists")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the summary; returns 0 (errors are raised as VgnavError)."""
+    flight = read_flight(args.flight, check_images=not args.no_check_images)
+    summary = summarize(flight)
+    if args.json:
+        print(json.dumps(summary_to_dict(summary), indent=2))
+    else:
+        print(format_summary(summary))
+    return 0

@@ -1,0 +1,374 @@
+"""Shared CSV parsing and writing for the flight directory (EuRoC/ASL style).
+
+Every sensor file is a header line followed by rows of comma-separated
+values. Readers here are strict about content and lenient about EuRoC's
+cosmetics:
+
+* the header line may start with ``#`` and carry units in brackets; header
+  names are compared ignoring ``#``, whitespace, case and ``[...]`` units
+  (``#timestamp [ns]`` matches ``timestamp``, ``q_RS_w []`` matches ``q_RS_w``);
+* values may have spaces around them, lines may end in CRLF, blank lines are
+  skipped;
+* every data row must have exactly the header's number of columns, stamps are
+  integer nanoseconds fitting int64, values are finite floats.
+
+Problems raise :class:`~vgnav.errors.FormatError` naming the file, the 1-based
+line and the column.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vgnav.errors import FormatError
+
+_INT64_MIN = -(2**63)
+_INT64_MAX = 2**63 - 1
+_UNITS = re.compile(r"\[[^\]]*\]")
+_INT_RE = re.compile(r"^[+-]?\d+$")
+_FLOAT_RE = re.compile(
+    r"^[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?$|^[+-]?(?:nan|inf|infinity)$", re.IGNORECASE)
+
+
+class Kind(enum.Enum):
+    """What a column holds."""
+
+    STAMP = "stamp"  # integer nanoseconds (int64)
+    FLOAT = "float"  # finite float64
+    TEXT = "text"    # a non-empty string (file name, landmark name)
+
+
+class StampOrder(enum.Enum):
+    """Ordering rule for a table's first stamp column."""
+
+    STRICT = "strictly increasing"
+    NON_DECREASING = "non-decreasing"
+    ANY = "any order"
+
+
+@dataclass(frozen=True)
+class Column:
+    """One expected column: its canonical name (with unit, as written) and kind."""
+
+    name: str
+    kind: Kind = Kind.FLOAT
+
+
+@dataclass(frozen=True)
+class Table:
+    """A parsed CSV file.
+
+    Attributes:
+        path: the file read.
+        columns: the expected columns, in file order.
+        stamps: (N, number of STAMP columns) int64 [ns], in column order.
+        values: (N, number of FLOAT columns) float64, in column order.
+        text: one tuple of N strings per TEXT column, in column order.
+        lines: (N,) 1-based line number of each data row in the file.
+    """
+
+    path: Path
+    columns: tuple[Column, ...]
+    stamps: np.ndarray
+    values: np.ndarray
+    text: tuple[tuple[str, ...], ...]
+    lines: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.lines.shape[0])
+
+    def stamp(self, name: str) -> np.ndarray:
+        """The stamp column ``name`` (canonical name) as (N,) int64."""
+        return self.stamps[:, self._index(name, Kind.STAMP)]
+
+    def value(self, name: str) -> np.ndarray:
+        """The float column ``name`` (canonical name) as (N,) float64."""
+        return self.values[:, self._index(name, Kind.FLOAT)]
+
+    def _index(self, name: str, kind: Kind) -> int:
+        same = [c for c in self.columns if c.kind is kind]
+        for i, c in enumerate(same):
+            if c.name == name:
+                return i
+        raise KeyError(name)
+
+
+def normalize_name(name: str) -> str:
+    """Header name without ``#``, ``[...]`` units, whitespace and case."""
+    return "".join(_UNITS.sub("", name.lstrip("\ufeff").lstrip("#")).split()).lower()
+
+
+def _short(text: str, n: int = 60) -> str:
+    text = text.replace("\r", " ").replace("\n", " ")
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def read_lines(path: str | Path) -> list[tuple[int, str]]:
+    """Non-blank lines of a text file with their 1-based numbers (CRLF-safe, BOM stripped).
+
+    Raises:
+        FormatError: the file is missing, unreadable or not UTF-8 text.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise FormatError(path, "file not found") from None
+    except OSError as exc:
+        raise FormatError(path, f"cannot read file: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise FormatError(path, "not UTF-8 text", line=line) from None
+    return [(i, s) for i, s in enumerate(text.splitlines(), start=1) if s.strip()]
+
+
+def _split(line: str) -> list[str]:
+    return [f.strip() for f in line.split(",")]
+
+
+def _looks_numeric(field: str) -> bool:
+    return bool(_FLOAT_RE.match(field.strip()))
+
+
+def _check_header(path: Path, lines: list[tuple[int, str]], columns: Sequence[Column]) -> int:
+    """Validate the header; returns the index in ``lines`` of the first data row."""
+    expected = ",".join(c.name for c in columns)
+    if not lines:
+        raise FormatError(path, f"empty file: expected a header line '{expected}' "
+                                "followed by at least one data row")
+    lineno, text = lines[0]
+    fields = _split(text)
+    names = [normalize_name(f) for f in fields]
+    want = [normalize_name(c.name) for c in columns]
+    if not text.lstrip("\ufeff").startswith("#") and names != want:
+        if _looks_numeric(fields[0]):
+            raise FormatError(path, f"missing header line: expected '{expected}' "
+                                    f"before the data, got '{_short(text)}'", line=lineno)
+    if len(fields) != len(columns):
+        raise FormatError(path, f"header has {len(fields)} columns, expected {len(columns)}: "
+                                f"'{expected}'", line=lineno)
+    for got, norm, exp, col in zip(fields, names, want, columns):
+        if norm != exp:
+            raise FormatError(path, f"header column '{_short(got, 40)}' should be '{col.name}' "
+                                    f"(full header: '{expected}')", line=lineno, field=col.name)
+    return 1
+
+
+def _parse_stamp(path: Path, s: str, line: int, col: Column) -> int:
+    s = s.strip()
+    if not _INT_RE.match(s):
+        if _looks_numeric(s):
+            msg = f"timestamp '{_short(s, 30)}' is not an integer number of nanoseconds"
+        else:
+            msg = f"'{_short(s, 30)}' is not a number (expected integer nanoseconds)"
+        raise FormatError(path, msg, line=line, field=col.name)
+    v = int(s)
+    if not _INT64_MIN <= v <= _INT64_MAX:
+        raise FormatError(path, f"timestamp {s} does not fit in int64 nanoseconds",
+                          line=line, field=col.name)
+    return v
+
+
+def _parse_float(path: Path, s: str, line: int, col: Column) -> float:
+    s = s.strip()
+    if not _FLOAT_RE.match(s):
+        raise FormatError(path, f"'{_short(s, 30)}' is not a number", line=line, field=col.name)
+    v = float(s)
+    if not math.isfinite(v):
+        raise FormatError(path, f"value '{s}' is not finite", line=line, field=col.name)
+    return v
+
+
+def _parse_slow(path: Path, rows: list[tuple[int, list[str]]], columns: Sequence[Column]
+                ) -> tuple[list[list[int]], list[list[float]], list[list[str]]]:
+    """Cell-by-cell parse that names the first bad cell (authoritative)."""
+    stamps: list[list[int]] = []
+    values: list[list[float]] = []
+    text: list[list[str]] = [[] for c in columns if c.kind is Kind.TEXT]
+    for lineno, fields in rows:
+        srow: list[int] = []
+        vrow: list[float] = []
+        t = 0
+        for f, col in zip(fields, columns):
+            if col.kind is Kind.STAMP:
+                srow.append(_parse_stamp(path, f, lineno, col))
+            elif col.kind is Kind.FLOAT:
+                vrow.append(_parse_float(path, f, lineno, col))
+            else:
+                if not f:
+                    raise FormatError(path, "empty value", line=lineno, field=col.name)
+                text[t].append(f)
+                t += 1
+        stamps.append(srow)
+        values.append(vrow)
+    return stamps, values, text
+
+
+def read_table(path: str | Path, columns: Sequence[Column], *,
+               order: StampOrder = StampOrder.STRICT, allow_empty: bool = False) -> Table:
+    """Read a CSV file with a header line and the given columns.
+
+    Args:
+        path: the CSV file.
+        columns: expected columns in file order.
+        order: rule for the first STAMP column (if any).
+        allow_empty: accept a header with no data rows (otherwise an error).
+
+    Returns:
+        The parsed :class:`Table`.
+
+    Raises:
+        FormatError: missing/wrong header, empty file, wrong column count,
+            non-numeric or non-finite value, non-integer stamp, stamps out of order.
+    """
+    path = Path(path)
+    columns = tuple(columns)
+    lines = read_lines(path)
+    first = _check_header(path, lines, columns)
+    body = [(n, s) for n, s in lines[first:] if not s.lstrip().startswith("#")]
+    if not body and not allow_empty:
+        raise FormatError(path, "no data rows after the header (expected at least one)")
+    ncol = len(columns)
+    for n, s in body:
+        if s.count(",") != ncol - 1:
+            got = s.count(",") + 1
+            names = ",".join(c.name for c in columns)
+            if got < ncol:
+                raise FormatError(path, f"expected {ncol} columns ({names}), got {got}: "
+                                        f"'{columns[got].name}' and later are missing",
+                                  line=n, field=columns[got].name)
+            raise FormatError(path, f"expected {ncol} columns ({names}), got {got}", line=n)
+    kinds = [c.kind for c in columns]
+    s_idx = [i for i, k in enumerate(kinds) if k is Kind.STAMP]
+    v_idx = [i for i, k in enumerate(kinds) if k is Kind.FLOAT]
+    t_idx = [i for i, k in enumerate(kinds) if k is Kind.TEXT]
+    lines_arr = np.array([n for n, _ in body], dtype=np.int64)
+    stamps = values = None
+    text: tuple[tuple[str, ...], ...] = ()
+    if not t_idx and body:
+        stamps, values = _parse_fast([s for _, s in body], s_idx, v_idx)
+    if stamps is None or values is None:
+        rows = [(n, _split(s)) for n, s in body]
+        sl, vl, tl = _parse_slow(path, rows, columns)
+        stamps = np.array(sl, dtype=np.int64).reshape(len(body), len(s_idx))
+        values = np.array(vl, dtype=np.float64).reshape(len(body), len(v_idx))
+        text = tuple(tuple(c) for c in tl)
+    else:
+        bad = ~np.isfinite(values)
+        if bad.any():
+            r, c = np.argwhere(bad)[0]
+            col = columns[v_idx[c]]
+            raise FormatError(path, f"value '{values[r, c]}' is not finite",
+                              line=int(lines_arr[r]), field=col.name)
+    table = Table(path, columns, stamps, values, text, lines_arr)
+    if s_idx and order is not StampOrder.ANY:
+        check_order(table, columns[s_idx[0]].name, order)
+    return table
+
+
+def _parse_fast(lines: list[str], s_idx: list[int], v_idx: list[int]
+                ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """numpy's C parser; (None, None) on any problem so the slow path can name it."""
+    try:
+        stamps = (np.loadtxt(lines, delimiter=",", usecols=s_idx, dtype=np.int64,
+                             comments=None, ndmin=2)
+                  if s_idx else np.empty((len(lines), 0), dtype=np.int64))
+        values = (np.loadtxt(lines, delimiter=",", usecols=v_idx, dtype=np.float64,
+                             comments=None, ndmin=2)
+                  if v_idx else np.empty((len(lines), 0), dtype=np.float64))
+    except (ValueError, OverflowError):
+        return None, None
+    if stamps.shape[0] != len(lines) or values.shape[0] != len(lines):
+        return None, None
+    return stamps, values
+
+
+def check_order(table: Table, stamp_name: str, order: StampOrder) -> None:
+    """Raise FormatError at the first row whose stamp breaks ``order``."""
+    s = table.stamp(stamp_name)
+    if s.shape[0] < 2 or order is StampOrder.ANY:
+        return
+    d = np.diff(s)
+    bad = np.flatnonzero(d <= 0 if order is StampOrder.STRICT else d < 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise FormatError(
+            table.path,
+            f"timestamp {int(s[i])} is not after the previous one ({int(s[i - 1])} on line "
+            f"{int(table.lines[i - 1])}); stamps must be {order.value}",
+            line=int(table.lines[i]), field=stamp_name)
+
+
+def check_not_before(table: Table, later: str, earlier: str) -> None:
+    """Raise FormatError at the first row where stamp ``later`` < stamp ``earlier``."""
+    a, b = table.stamp(later), table.stamp(earlier)
+    bad = np.flatnonzero(a < b)
+    if bad.size:
+        i = int(bad[0])
+        short_l, short_e = later.split(" [")[0], earlier.split(" [")[0]
+        raise FormatError(table.path, f"{short_l} {int(a[i])} is before {short_e} {int(b[i])}; "
+                                      f"expected {short_l} >= {short_e}",
+                          line=int(table.lines[i]), field=later)
+
+
+def check_positive(table: Table, names: Iterable[str]) -> None:
+    """Raise FormatError at the first row where one of the float columns is <= 0."""
+    for name in names:
+        v = table.value(name)
+        bad = np.flatnonzero(v <= 0)
+        if bad.size:
+            i = int(bad[0])
+            raise FormatError(table.path, f"value {float(v[i])!r} must be > 0",
+                              line=int(table.lines[i]), field=name)
+
+
+def check_range(table: Table, name: str, lo: float, hi: float) -> None:
+    """Raise FormatError at the first row where float column ``name`` is outside [lo, hi]."""
+    v = table.value(name)
+    bad = np.flatnonzero((v < lo) | (v > hi))
+    if bad.size:
+        i = int(bad[0])
+        raise FormatError(table.path, f"value {float(v[i])!r} is outside [{lo:g}, {hi:g}]",
+                          line=int(table.lines[i]), field=name)
+
+
+def format_float(x: float) -> str:
+    """Shortest text that reads back to exactly ``x`` (Python repr)."""
+    return repr(float(x))
+
+
+def write_table(path: str | Path, header: str,
+                columns: Sequence[tuple[Kind, Sequence]]) -> None:
+    """Write a CSV: the ``header`` line, then one row per sample.
+
+    Args:
+        path: output file (overwritten).
+        header: the full header line without newline (e.g. ``#timestamp [ns],altitude [m]``).
+        columns: ``(kind, data)`` in file order; STAMP data is written as integers, FLOAT
+            data with :func:`format_float` (exact round trip), TEXT verbatim (the caller
+            makes sure it holds no comma or newline).
+    """
+    fmt = ",".join({Kind.STAMP: "%d", Kind.FLOAT: "%r", Kind.TEXT: "%s"}[k] for k, _ in columns)
+    data = []
+    for kind, col in columns:
+        if kind is Kind.STAMP:
+            data.append(np.asarray(col, dtype=np.int64).tolist())
+        elif kind is Kind.FLOAT:
+            data.append(np.asarray(col, dtype=np.float64).tolist())
+        else:
+            data.append([str(x) for x in col])
+    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(header + "\n")
+        rows = [fmt % r for r in zip(*data)]
+        if rows:
+            fh.write("\n".join(rows))
+            fh.write("\n")

@@ -1,0 +1,272 @@
+"""Read a flight directory (EuRoC/ASL layout, extended) into a :class:`~vgnav.flight.Flight`.
+
+Layout (see docs/flight-format.md)::
+
+    FLIGHT/flight.yaml                          optional: name, origin, extra keys
+    FLIGHT/mav0/imu0/{data.csv, sensor.yaml}    required
+    FLIGHT/mav0/cam0/{data.csv, sensor.yaml, data/*.png}
+    FLIGHT/mav0/baro0/data.csv [+ sensor.yaml]
+    FLIGHT/mav0/fix0/data.csv
+    FLIGHT/mav0/state_groundtruth_estimate0/data.csv
+    FLIGHT/landmarks.csv
+
+Plain EuRoC MAV sequences load unchanged; sensors vgnav does not use (cam1,
+leica0, body.yaml, ...) are ignored. Every problem raises
+:class:`~vgnav.errors.FormatError` (file, line, field) or, for a missing
+required file, :class:`~vgnav.errors.VgnavError`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path, PurePosixPath
+
+import numpy as np
+
+from vgnav.errors import FormatError, VgnavError
+from vgnav.flight import (BaroData, CameraData, CameraInfo, FixData, Flight, GroundTruth, ImuData,
+                          Landmarks)
+from vgnav.io.csvio import (Column, Kind, StampOrder, Table, check_not_before, check_positive,
+                            check_range, read_table)
+from vgnav.io.sensor_yaml import (read_baro_yaml, read_camera_yaml, read_flight_yaml,
+                                  read_imu_yaml)
+
+# Relative paths inside a flight directory.
+FLIGHT_YAML = "flight.yaml"
+LANDMARKS_CSV = "landmarks.csv"
+IMU_DIR = "mav0/imu0"
+CAM_DIR = "mav0/cam0"
+BARO_DIR = "mav0/baro0"
+FIX_DIR = "mav0/fix0"
+GT_DIR = "mav0/state_groundtruth_estimate0"
+
+_S = Kind.STAMP
+_F = Kind.FLOAT
+_T = Kind.TEXT
+
+#: Columns of each CSV (canonical names with units; headers are matched loosely).
+IMU_COLUMNS = (Column("timestamp [ns]", _S),
+               Column("w_RS_S_x [rad s^-1]"), Column("w_RS_S_y [rad s^-1]"),
+               Column("w_RS_S_z [rad s^-1]"),
+               Column("a_RS_S_x [m s^-2]"), Column("a_RS_S_y [m s^-2]"),
+               Column("a_RS_S_z [m s^-2]"))
+CAM_COLUMNS = (Column("timestamp [ns]", _S), Column("filename", _T))
+BARO_COLUMNS = (Column("timestamp [ns]", _S), Column("altitude [m]"))
+FIX_COLUMNS = (Column("timestamp [ns]", _S), Column("arrival_timestamp [ns]", _S),
+               Column("p_x [m]"), Column("p_y [m]"), Column("p_z [m]"),
+               Column("sigma_x [m]"), Column("sigma_y [m]"), Column("sigma_z [m]"))
+GT_COLUMNS = (Column("timestamp", _S),
+              Column("p_RS_R_x [m]"), Column("p_RS_R_y [m]"), Column("p_RS_R_z [m]"),
+              Column("q_RS_w []"), Column("q_RS_x []"), Column("q_RS_y []"), Column("q_RS_z []"),
+              Column("v_RS_R_x [m s^-1]"), Column("v_RS_R_y [m s^-1]"),
+              Column("v_RS_R_z [m s^-1]"),
+              Column("b_w_RS_S_x [rad s^-1]"), Column("b_w_RS_S_y [rad s^-1]"),
+              Column("b_w_RS_S_z [rad s^-1]"),
+              Column("b_a_RS_S_x [m s^-2]"), Column("b_a_RS_S_y [m s^-2]"),
+              Column("b_a_RS_S_z [m s^-2]"))
+LANDMARK_COLUMNS = (Column("name", _T), Column("lat"), Column("lon"), Column("alt"))
+
+#: Largest accepted | |q| - 1 | of a ground-truth quaternion (EuRoC prints 6 decimals).
+QUAT_NORM_TOL = 1e-3
+
+
+def _table(path: str | Path, columns: tuple[Column, ...], order: StampOrder = StampOrder.STRICT,
+           allow_empty: bool = False) -> Table:
+    return read_table(path, columns, order=order, allow_empty=allow_empty)
+
+
+# ------------------------------------------------------------ per-file readers
+
+
+def read_imu_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``imu0/data.csv``.
+
+    Returns:
+        ``(stamps_ns (N,) int64, gyro (N, 3) [rad/s], accel (N, 3) [m/s^2])`` in the IMU frame;
+        stamps strictly increasing.
+    """
+    t = _table(path, IMU_COLUMNS)
+    return t.stamps[:, 0].copy(), t.values[:, 0:3].copy(), t.values[:, 3:6].copy()
+
+
+def read_camera_csv(path: str | Path) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
+    """``cam0/data.csv``.
+
+    Returns:
+        ``(stamps_ns (N,) int64 strictly increasing, filenames, lines)``: file names are
+        relative to ``cam0/data``; ``lines`` holds the 1-based csv line of each frame.
+    """
+    t = _table(path, CAM_COLUMNS)
+    names = t.text[0]
+    for name, line in zip(names, t.lines.tolist()):
+        p = PurePosixPath(name.replace("\\", "/"))
+        if p.is_absolute() or ".." in p.parts:
+            raise FormatError(t.path, f"file name '{name}' must be relative to cam0/data "
+                                      "(no absolute path, no '..')", line=line, field="filename")
+    return t.stamps[:, 0].copy(), names, t.lines
+
+
+def read_baro_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """``baro0/data.csv``: ``(stamps_ns (N,) int64, altitude (N,) [m] above the origin's
+    ellipsoidal height)``; stamps strictly increasing."""
+    t = _table(path, BARO_COLUMNS)
+    return t.stamps[:, 0].copy(), t.values[:, 0].copy()
+
+
+def read_fix_csv(path: str | Path) -> FixData:
+    """``fix0/data.csv``: position fixes in world ENU.
+
+    Capture stamps must be non-decreasing, arrival >= capture, sigmas > 0.
+    """
+    t = _table(path, FIX_COLUMNS, order=StampOrder.NON_DECREASING)
+    check_not_before(t, "arrival_timestamp [ns]", "timestamp [ns]")
+    check_positive(t, ("sigma_x [m]", "sigma_y [m]", "sigma_z [m]"))
+    return FixData(stamps_ns=t.stamps[:, 0].copy(), arrival_ns=t.stamps[:, 1].copy(),
+                   position=t.values[:, 0:3].copy(), sigma=t.values[:, 3:6].copy())
+
+
+def read_groundtruth_csv(path: str | Path) -> GroundTruth:
+    """EuRoC ``state_groundtruth_estimate0/data.csv`` (exact EuRoC header accepted).
+
+    Quaternions are world_R_body, scalar first (``q_RS_w, q_RS_x, q_RS_y, q_RS_z``), kept
+    as written (not re-normalised); their norm must be within :data:`QUAT_NORM_TOL` of 1.
+    """
+    t = _table(path, GT_COLUMNS)
+    q = t.values[:, 3:7]
+    err = np.abs(np.linalg.norm(q, axis=1) - 1.0)
+    bad = np.flatnonzero(err > QUAT_NORM_TOL)
+    if bad.size:
+        i = int(bad[0])
+        raise FormatError(t.path, f"quaternion (w, x, y, z) has norm {np.linalg.norm(q[i]):.6g}, "
+                                  "expected a unit quaternion", line=int(t.lines[i]),
+                          field="q_RS_w []")
+    v = t.values
+    return GroundTruth(stamps_ns=t.stamps[:, 0].copy(), p=v[:, 0:3].copy(),
+                       q_wxyz=v[:, 3:7].copy(), v=v[:, 7:10].copy(), b_w=v[:, 10:13].copy(),
+                       b_a=v[:, 13:16].copy())
+
+
+def read_landmarks_csv(path: str | Path) -> Landmarks:
+    """``landmarks.csv``: header ``name,lat,lon,alt``; WGS84 deg, ellipsoidal m; names unique.
+
+    A header with no rows gives zero landmarks.
+    """
+    t = _table(path, LANDMARK_COLUMNS, order=StampOrder.ANY, allow_empty=True)
+    check_range(t, "lat", -90.0, 90.0)
+    check_range(t, "lon", -180.0, 180.0)
+    names = t.text[0] if t.text else ()
+    seen: dict[str, int] = {}
+    for name, line in zip(names, t.lines.tolist()):
+        if name in seen:
+            raise FormatError(t.path, f"landmark name '{name}' repeats line {seen[name]}; names "
+                                      "must be unique", line=line, field="name")
+        seen[name] = line
+    return Landmarks(names=tuple(names), lla=t.values.reshape(len(t), 3).copy())
+
+
+# ------------------------------------------------------------ per-sensor readers
+
+
+def read_imu(sensor_dir: str | Path) -> ImuData:
+    """``mav0/imu0``: data.csv and sensor.yaml (both required)."""
+    d = Path(sensor_dir)
+    csv, yml = d / "data.csv", d / "sensor.yaml"
+    for f, what in ((csv, "IMU samples"), (yml, "IMU rate_hz, T_BS and noise model")):
+        if not f.is_file():
+            raise VgnavError(f"{f}: missing required file ({what}); a flight needs "
+                             f"{IMU_DIR}/data.csv and {IMU_DIR}/sensor.yaml")
+    stamps, gyro, accel = read_imu_csv(csv)
+    rate, noise, body_T_sensor = read_imu_yaml(yml)
+    return ImuData(stamps_ns=stamps, gyro=gyro, accel=accel, rate_hz=rate, noise=noise,
+                   body_T_sensor=body_T_sensor)
+
+
+def read_camera(sensor_dir: str | Path, *, check_images: bool = True) -> CameraData:
+    """``mav0/cam0``: data.csv + sensor.yaml, images under ``data/`` (checked if asked)."""
+    d = Path(sensor_dir)
+    csv, yml = d / "data.csv", d / "sensor.yaml"
+    for f, what in ((csv, "frame stamps and file names"), (yml, "camera calibration")):
+        if not f.is_file():
+            raise VgnavError(f"{f}: missing file ({what}); a cam0 folder needs data.csv "
+                             "and sensor.yaml")
+    stamps, names, lines = read_camera_csv(csv)
+    info: CameraInfo = read_camera_yaml(yml)
+    image_dir = d / "data"
+    if check_images:
+        check_camera_images(csv, image_dir, names, lines)
+    return CameraData(stamps_ns=stamps, filenames=names, image_dir=image_dir, info=info)
+
+
+def check_camera_images(csv_path: str | Path, image_dir: str | Path, names: tuple[str, ...],
+                        lines: np.ndarray) -> None:
+    """Raise FormatError at the first csv line whose image is not a file under ``image_dir``."""
+    image_dir = Path(image_dir)
+    try:
+        present = set(os.listdir(image_dir))
+    except OSError:
+        present = set()
+    for name, line in zip(names, np.asarray(lines).tolist()):
+        if name in present and ("/" not in name and "\\" not in name):
+            continue
+        if not (image_dir / name).is_file():
+            raise FormatError(csv_path, f"image '{image_dir / name}' is listed but does not "
+                                        "exist", line=int(line), field="filename")
+
+
+def read_baro(sensor_dir: str | Path) -> BaroData:
+    """``mav0/baro0``: data.csv and the optional sensor.yaml (rate_hz, noise_std)."""
+    d = Path(sensor_dir)
+    stamps, alt = read_baro_csv(d / "data.csv")
+    rate = sigma = None
+    if (d / "sensor.yaml").is_file():
+        rate, sigma = read_baro_yaml(d / "sensor.yaml")
+    return BaroData(stamps_ns=stamps, altitude=alt, sigma=sigma, rate_hz=rate)
+
+
+# ------------------------------------------------------------------ the flight
+
+
+def read_flight(path: str | Path, *, check_images: bool = True) -> Flight:
+    """Read a whole flight directory.
+
+    Args:
+        path: the flight directory (the folder holding ``mav0/``).
+        check_images: check that every image listed in ``cam0/data.csv`` exists.
+
+    Returns:
+        The :class:`Flight`; ``name`` from flight.yaml or the directory name, ``origin``
+        None when flight.yaml gives none (plain EuRoC), ``path`` = ``Path(path)``.
+
+    Raises:
+        VgnavError: not a directory, or the required IMU files are missing.
+        FormatError: any malformed file (names the file, line and field).
+    """
+    root = Path(path)
+    if not root.exists():
+        raise VgnavError(f"{root}: no such flight directory")
+    if not root.is_dir():
+        raise VgnavError(f"{root}: not a directory (expected a flight folder holding mav0/)")
+    if not (root / IMU_DIR / "data.csv").is_file():
+        hint = ""
+        if root.name == "mav0" or (root / "imu0").is_dir():
+            hint = "; pass the folder that contains mav0/, not mav0 itself"
+        raise VgnavError(f"{root / IMU_DIR / 'data.csv'}: missing; a flight directory needs the "
+                         f"IMU samples at FLIGHT/{IMU_DIR}/data.csv{hint}")
+    name, origin, extra = None, None, {}
+    if (root / FLIGHT_YAML).is_file():
+        name, origin, extra = read_flight_yaml(root / FLIGHT_YAML)
+    if name is None:
+        name = root.resolve().name
+    imu = read_imu(root / IMU_DIR)
+    cam0 = None
+    if (root / CAM_DIR).is_dir():
+        cam0 = read_camera(root / CAM_DIR, check_images=check_images)
+    baro = read_baro(root / BARO_DIR) if (root / BARO_DIR / "data.csv").is_file() else None
+    fix = read_fix_csv(root / FIX_DIR / "data.csv") if (root / FIX_DIR / "data.csv").is_file() \
+        else None
+    gt = (read_groundtruth_csv(root / GT_DIR / "data.csv")
+          if (root / GT_DIR / "data.csv").is_file() else None)
+    landmarks = (read_landmarks_csv(root / LANDMARKS_CSV)
+                 if (root / LANDMARKS_CSV).is_file() else None)
+    return Flight(name=name, imu=imu, origin=origin, cam0=cam0, baro=baro, fix=fix,
+                  groundtruth=gt, landmarks=landmarks, path=root, extra=extra)
