@@ -1,0 +1,127 @@
+"""``vgnav simulate SCENARIO --out DIR``: write a simulated flight directory with ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import replace
+
+from vgnav.flight import Flight, ns_to_s
+from vgnav.progress import Progress
+from vgnav.sim import FixParams, Scenario, SimConfig, default_sensors, simulate
+
+
+def _outage(text: str) -> tuple[float, float]:
+    """Parse ``START:DURATION`` (seconds) for ``--fix-outage``."""
+    parts = text.split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        start, dur = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected START:DURATION in seconds (e.g. 60:30), got {text!r}") from None
+    if not (math.isfinite(start) and math.isfinite(dur) and start >= 0.0 and dur > 0.0):
+        raise argparse.ArgumentTypeError(
+            f"outage {text!r}: START must be >= 0 and DURATION > 0 seconds")
+    return start, dur
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``simulate`` subcommand."""
+    fix = FixParams()
+    p = subparsers.add_parser(
+        "simulate", help="simulate a flight directory with ground truth",
+        description="Simulate a flight and write it as a flight directory (EuRoC/ASL layout, "
+                    "see docs/flight-format.md): 200 Hz IMU, 20 Hz barometer, delayed absolute "
+                    "position fixes, ground truth (with the true IMU biases) at the IMU stamps, "
+                    "and for 'landing' the AFRC helipad landmarks. Same seed => identical "
+                    "files. Models and scenarios: docs/simulator.md.")
+    p.add_argument("scenario", metavar="SCENARIO", choices=[s.value for s in Scenario],
+                   help="'landing': 160 s approach on a 9 deg glideslope onto the AFRC helipad; "
+                        "'survey': 6 min lawn-mower mapping flight at 100-300 m, 8-12 m/s")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output flight directory (must not exist or be empty, unless --overwrite)")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="random seed, a non-negative integer (default: 0)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="flight length in seconds (default: the scenario's, landing 160, survey "
+                        "360; a shorter landing is cut short, a longer one rests on the pad)")
+    p.add_argument("--fix-rate", type=float, default=fix.rate_hz, metavar="HZ",
+                   help=f"absolute fix capture rate in Hz (default: {fix.rate_hz:g})")
+    p.add_argument("--fix-delay", type=float, default=fix.delay_s, metavar="S",
+                   help=f"fix latency, arrival = capture + delay, in seconds "
+                        f"(default: {fix.delay_s:g})")
+    p.add_argument("--fix-sigma", type=float, default=fix.sigma_h, metavar="M",
+                   help=f"horizontal (east/north) fix noise std in metres "
+                        f"(default: {fix.sigma_h:g})")
+    p.add_argument("--fix-sigma-up", type=float, default=fix.sigma_v, metavar="M",
+                   help=f"vertical fix noise std in metres (default: {fix.sigma_v:g})")
+    p.add_argument("--fix-outlier-rate", type=float, default=fix.outlier_rate, metavar="P",
+                   help="probability in [0, 1] that a fix is an outlier displaced by "
+                        f"{fix.outlier_magnitude:g} m in a random direction "
+                        f"(default: {fix.outlier_rate:g})")
+    p.add_argument("--fix-outage", type=_outage, action="append", default=[],
+                   metavar="START:DURATION",
+                   help="no fixes captured in [START, START+DURATION) seconds from the start; "
+                        "repeatable (e.g. --fix-outage 60:30)")
+    p.add_argument("--noise-free", action="store_true",
+                   help="perfect sensors: no IMU noise or biases, exact baro and fixes "
+                        "(nominal sigma 0.01 m), no outliers; delays and outages still apply")
+    p.add_argument("--name", default=None,
+                   help="flight name written to flight.yaml (default: sim_<scenario>_seed<N>)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace DIR if it already holds a flight")
+    p.set_defaults(func=run)
+
+
+def config_from_args(args: argparse.Namespace) -> SimConfig:
+    """The :class:`SimConfig` the arguments describe (raises VgnavError on bad values)."""
+    fix = replace(FixParams(), rate_hz=args.fix_rate, delay_s=args.fix_delay,
+                  sigma_h=args.fix_sigma, sigma_v=args.fix_sigma_up,
+                  outlier_rate=args.fix_outlier_rate, outages=tuple(args.fix_outage))
+    return SimConfig(scenario=Scenario(args.scenario), seed=args.seed, duration=args.duration,
+                     fix=fix, noise_free=args.noise_free, name=args.name)
+
+
+def format_summary(flight: Flight, config: SimConfig, out: str) -> str:
+    """A few lines describing the written flight."""
+    imu, baro, fix = flight.imu, flight.baro, flight.fix
+    lines = [
+        f"simulated '{config.scenario.value}' -> {out}",
+        f"  name {flight.name}, seed {config.seed}, "
+        f"{'noise-free' if config.noise_free else 'noisy'}, "
+        f"duration {ns_to_s(imu.stamps_ns[-1:], imu.stamps_ns[0])[0]:.2f} s, "
+        f"t0 {int(imu.stamps_ns[0])} ns",
+        f"  imu {imu.stamps_ns.size} samples @ {imu.rate_hz:g} Hz; groundtruth "
+        f"{0 if flight.groundtruth is None else flight.groundtruth.stamps_ns.size} states",
+    ]
+    if baro is not None:
+        lines.append(f"  baro {baro.stamps_ns.size} samples @ {baro.rate_hz:g} Hz")
+    if fix is not None:
+        outages = ", ".join(f"{s:g}+{d:g} s" for s, d in config.fix.outages) or "none"
+        lines.append(f"  fix {fix.stamps_ns.size} fixes @ {config.fix.rate_hz:g} Hz, delay "
+                     f"{config.fix.delay_s:g} s, outages {outages}")
+    if flight.landmarks is not None:
+        lines.append(f"  landmarks {len(flight.landmarks.names)}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate and write the flight; prints a summary. Returns 0."""
+    from vgnav.io.flight_writer import write_flight
+
+    config = config_from_args(args)
+    steps = 1 + len(default_sensors())
+    with Progress(steps + 1, "vgnav simulate") as bar:
+        last = [0]
+
+        def advance(done: int, _total: int) -> None:
+            bar.update(done - last[0])
+            last[0] = done
+
+        flight = simulate(config, progress=advance)
+        out = write_flight(flight, args.out, overwrite=args.overwrite)
+        bar.update(1)
+    print(format_summary(flight, config, str(out)))
+    return 0
