@@ -1,0 +1,293 @@
+"""Smoother back-ends that apply :class:`GraphUpdate` s: iSAM2, fixed-lag, batch.
+
+All of them take the same factors from the timeline. GTSAM 4.3 pitfalls
+handled here (see docs/estimation.md):
+
+* the default Cholesky factorisation throws "Indeterminant linear system" on
+  solvable IMU graphs: iSAM2 uses QR, batch LM uses MULTIFRONTAL_QR;
+* after an exception an ISAM2 object keeps throwing: it is rebuilt from the
+  last good estimate and the retained factors.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X, Z
+
+from vgnav.estimation.timeline import GraphUpdate, StateEstimate
+
+
+@dataclass(frozen=True)
+class SmootherConfig:
+    """Options shared by the smoothers.
+
+    Attributes:
+        lag: fixed-lag window [s] (None: full iSAM2, keeps every state).
+        relinearize_threshold: iSAM2 relinearisation threshold (tangent units).
+        relinearize_skip: iSAM2 relinearisation period in updates.
+        lm_max_iterations: batch Levenberg-Marquardt iterations.
+    """
+
+    lag: float | None = None
+    relinearize_threshold: float = 0.1
+    relinearize_skip: int = 10
+    lm_max_iterations: int = 50
+
+
+def isam2_params(cfg: SmootherConfig) -> gtsam.ISAM2Params:
+    """ISAM2 parameters with QR factorisation and per-type relinearisation thresholds."""
+    p = gtsam.ISAM2Params()
+    p.setFactorization("QR")
+    p.relinearizeSkip = cfg.relinearize_skip
+    thr = gtsam.ISAM2ThresholdMap()
+    k = cfg.relinearize_threshold
+    thr.insert(("x", np.full(6, k)))
+    thr.insert(("v", np.full(3, k)))
+    thr.insert(("b", np.full(6, k * 1e-2)))  # biases move little: own, tighter threshold
+    thr.insert(("z", np.full(1, k)))
+    p.setRelinearizeThreshold(thr)
+    return p
+
+
+def read_state(values: gtsam.Values, i: int) -> StateEstimate:
+    """StateEstimate of index i from a Values."""
+    z = values.atDouble(Z(i)) if values.exists(Z(i)) else 0.0
+    return StateEstimate(gtsam.NavState(values.atPose3(X(i)), values.atVector(V(i))),
+                         values.atConstantBias(B(i)), z)
+
+
+def position_covariance_world(pose: gtsam.Pose3, pose_cov: np.ndarray) -> np.ndarray:
+    """World-frame position covariance from a Pose3 marginal ([rot, trans] body tangent)."""
+    R = pose.rotation().matrix()
+    return R @ pose_cov[3:, 3:] @ R.T
+
+
+class IncrementalBackend:
+    """iSAM2 (full history) or GTSAM's IncrementalFixedLagSmoother (``cfg.lag``)."""
+
+    def __init__(self, cfg: SmootherConfig) -> None:
+        self.cfg = cfg
+        self._handle_index: dict[int, int] = {}
+        self._handle_factor: dict[int, gtsam.NonlinearFactor] = {}
+        self._cache: dict[int, StateEstimate] = {}   # estimates of marginalised states
+        self._cache_cov: dict[int, np.ndarray] = {}  # their world position covariances
+        self._key_time: dict[int, float] = {}
+        self._newest = -np.inf
+        self._values = gtsam.Values()                 # last good estimate (for rebuilds)
+        self.rebuilds = 0
+        self._make()
+
+    def _make(self) -> None:
+        if self.cfg.lag is None:
+            self._solver = gtsam.ISAM2(isam2_params(self.cfg))
+        else:
+            self._solver = gtsam.IncrementalFixedLagSmoother(self.cfg.lag, isam2_params(self.cfg))
+
+    @property
+    def _isam(self) -> gtsam.ISAM2:
+        return self._solver if self.cfg.lag is None else self._solver.getISAM2()
+
+    def _expiring(self, newest: float) -> list[int]:
+        if self.cfg.lag is None:
+            return []
+        return [k for k, t in self._key_time.items() if t < newest - self.cfg.lag]
+
+    def update(self, upd: GraphUpdate) -> None:
+        """Apply one update (new factors/values, removals)."""
+        if upd.empty():
+            return
+        self._newest = max([self._newest, *upd.timestamps.values()])
+        newest = self._newest
+        # Cache estimates of states about to leave the fixed-lag window.
+        for k in self._expiring(newest):
+            sym = gtsam.Symbol(k)
+            if chr(sym.chr()) == "x":
+                i = sym.index()
+                try:
+                    keys = [X(i), V(i), B(i)] + ([Z(i)] if Z(i) in self._key_time else [])
+                    self._cache[i] = read_state(self._estimate_keys(keys), i)
+                    cov = self.position_covariance(i)
+                    if cov is not None:
+                        self._cache_cov[i] = cov
+                except RuntimeError:
+                    pass
+        graph = gtsam.NonlinearFactorGraph()
+        for _, f in upd.factors:
+            graph.add(f)
+        remove = [self._handle_index.pop(h) for h in upd.removed if h in self._handle_index]
+        for h in upd.removed:
+            self._handle_factor.pop(h, None)
+        try:
+            if self.cfg.lag is None:
+                res = self._solver.update(graph, upd.values, remove)
+            else:
+                stamps = {k: float(t) for k, t in upd.timestamps.items()}
+                self._solver.update(graph, upd.values, stamps, remove)
+                res = self._solver.getISAM2Result()
+        except RuntimeError as exc:  # GTSAM raises RuntimeError subclasses
+            warnings.warn(f"iSAM2 update failed ({exc}); rebuilding from the last good estimate")
+            self._rebuild(upd)
+            return
+        for (h, f), idx in zip(upd.factors, res.getNewFactorsIndices()):
+            self._handle_index[h] = int(idx)
+            self._handle_factor[h] = f
+        self._key_time.update(upd.timestamps)
+        if self.cfg.lag is not None:
+            for k in self._expiring(newest):
+                del self._key_time[k]
+        self._remember(upd)
+
+    def _remember(self, upd: GraphUpdate) -> None:
+        keys = list(upd.timestamps.keys())
+        if not keys:
+            return
+        est = self._estimate_keys(keys)
+        for k in keys:
+            if self._values.exists(k):
+                self._values.erase(k)
+        self._values.insert(est)
+        if self.cfg.lag is not None:
+            for k in list(self._values.keys()):
+                if k not in self._key_time:
+                    self._values.erase(k)
+
+    def _rebuild(self, upd: GraphUpdate) -> None:
+        """Fresh solver from the retained factors and the last good values."""
+        self.rebuilds += 1
+        for h in upd.removed:
+            self._handle_factor.pop(h, None)
+        factors = dict(self._handle_factor)
+        for h, f in upd.factors:
+            factors[h] = f
+        values = gtsam.Values(self._values)
+        for k in upd.values.keys():
+            if not values.exists(k):
+                values.insert(_single(upd.values, k))
+        self._key_time.update(upd.timestamps)
+        self._make()
+        graph = gtsam.NonlinearFactorGraph()
+        order = sorted(factors)
+        usable = []
+        for h in order:
+            f = factors[h]
+            if all(values.exists(k) for k in f.keys()):
+                graph.add(f)
+                usable.append(h)
+        self._handle_index.clear()
+        self._handle_factor = {h: factors[h] for h in usable}
+        keep = gtsam.Values()
+        used = {k for h in usable for k in factors[h].keys()}
+        for k in values.keys():
+            if k in used:
+                keep.insert(_single(values, k))
+        if self.cfg.lag is None:
+            res = self._solver.update(graph, keep)
+        else:
+            stamps = {k: t for k, t in self._key_time.items() if k in used}
+            self._solver.update(graph, keep, stamps)
+            res = self._solver.getISAM2Result()
+        for h, idx in zip(usable, res.getNewFactorsIndices()):
+            self._handle_index[h] = int(idx)
+        self._remember(upd)
+
+    def _estimate_keys(self, keys: list[int]) -> gtsam.Values:
+        out = gtsam.Values()
+        for k in keys:
+            out.insert(_estimate_one(self._solver, k))
+        return out
+
+    def estimate(self, i: int) -> StateEstimate:
+        """Current estimate of state i (cached value once marginalised)."""
+        if X(i) in self._key_time or (self.cfg.lag is None and self._isam.valueExists(X(i))):
+            keys = [X(i), V(i), B(i)] + ([Z(i)] if self._isam.valueExists(Z(i)) else [])
+            return read_state(self._estimate_keys(keys), i)
+        if i in self._cache:
+            return self._cache[i]
+        raise KeyError(f"state {i} is unknown to the smoother")
+
+    def position_covariance(self, i: int) -> np.ndarray | None:
+        """World-frame position covariance of state i (as cached when it was marginalised)."""
+        if i in self._cache_cov:
+            return self._cache_cov[i]
+        try:
+            cov = self._solver.marginalCovariance(X(i))
+        except RuntimeError:
+            return None
+        return position_covariance_world(self.estimate(i).nav.pose(), cov)
+
+    def final_estimates(self, indices: list[int]) -> dict[int, StateEstimate]:
+        """Estimates of the given states at the end of the run."""
+        out = {}
+        for i in indices:
+            try:
+                out[i] = self.estimate(i)
+            except (KeyError, RuntimeError):
+                pass
+        return out
+
+    def factors_and_values(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        """All retained factors and the current estimate (full iSAM2 only)."""
+        g = gtsam.NonlinearFactorGraph()
+        for h in sorted(self._handle_factor):
+            g.add(self._handle_factor[h])
+        return g, self._solver.calculateEstimate()
+
+
+def _single(values: gtsam.Values, key: int) -> gtsam.Values:
+    """A Values holding only ``key`` copied from ``values``."""
+    out = gtsam.Values()
+    sym = chr(gtsam.Symbol(key).chr())
+    if sym == "x":
+        out.insert(key, values.atPose3(key))
+    elif sym == "v":
+        out.insert(key, values.atVector(key))
+    elif sym == "b":
+        out.insert(key, values.atConstantBias(key))
+    else:
+        out.insert(key, values.atDouble(key))
+    return out
+
+
+def _estimate_one(solver, key: int) -> gtsam.Values:
+    out = gtsam.Values()
+    sym = chr(gtsam.Symbol(key).chr())
+    if sym == "x":
+        out.insert(key, solver.calculateEstimatePose3(key))
+    elif sym == "v":
+        out.insert(key, solver.calculateEstimateVector(key))
+    elif sym == "b":
+        out.insert(key, solver.calculateEstimateConstantBias(key))
+    else:
+        out.insert(key, solver.calculateEstimateDouble(key))
+    return out
+
+
+def batch_position_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                               indices: list[int]) -> list[np.ndarray]:
+    """World position covariances of X(i) at a batch solution.
+
+    ``gtsam.Marginals`` only offers Cholesky, which can fail on IMU graphs;
+    then one QR iSAM2 pass over the whole graph at the solution is used.
+    """
+    try:
+        m = gtsam.Marginals(graph, values)
+        get = m.marginalCovariance
+    except RuntimeError:
+        isam = gtsam.ISAM2(isam2_params(SmootherConfig()))
+        isam.update(graph, values)
+        get = isam.marginalCovariance
+    return [position_covariance_world(values.atPose3(X(i)), get(X(i))) for i in indices]
+
+
+def batch_optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
+                   cfg: SmootherConfig) -> gtsam.Values:
+    """Levenberg-Marquardt over a whole graph with MULTIFRONTAL_QR."""
+    p = gtsam.LevenbergMarquardtParams()
+    p.setLinearSolverType("MULTIFRONTAL_QR")
+    p.setMaxIterations(cfg.lm_max_iterations)
+    p.setRelativeErrorTol(1e-6)
+    return gtsam.LevenbergMarquardtOptimizer(graph, initial, p).optimize()

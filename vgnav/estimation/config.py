@@ -1,0 +1,71 @@
+"""Estimator modes, delay policies and the one options struct of the estimator."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+from vgnav.estimation.backends import SmootherConfig
+from vgnav.estimation.factors import ImuModelConfig
+from vgnav.estimation.filter import FilterConfig
+from vgnav.estimation.initialize import InitConfig
+from vgnav.estimation.timeline import TimelineConfig
+
+
+class EstimatorMode(Enum):
+    """Which back-end solves the graph."""
+
+    BATCH = "batch"          # whole flight, Levenberg-Marquardt (recorded flights)
+    ISAM2 = "isam2"          # incremental smoother, full history
+    FIXED_LAG = "fixed-lag"  # incremental smoother with bounded window
+    FILTER = "filter"        # EKF-compatible: newest state (+ short lag window) only
+
+    @property
+    def online(self) -> bool:
+        """True for modes that produce a causal (online) estimate."""
+        return self is not EstimatorMode.BATCH
+
+
+class DelayPolicy(Enum):
+    """How a measurement captured at t and delivered at arrival > t is applied."""
+
+    CAPTURE = "capture"              # at its capture time (state inserted if needed)
+    SHIFT_FORWARD = "shift-forward"  # SatLoc's suggestion: shift by the IMU displacement over the delay, apply at arrival
+    AT_ARRIVAL = "at-arrival"        # naive: as if captured at arrival
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Everything an estimator run needs besides the data.
+
+    Attributes:
+        mode: back-end.
+        delay_policy: handling of delayed measurements.
+        imu: IMU model (noise from sensor.yaml).
+        timeline: keyframe schedule and state insertion.
+        smoother: iSAM2 / fixed-lag / batch options.
+        filter: EKF-compatible filter options.
+        init: initialisation options.
+        baro_sigma: barometer white noise used when the flight gives none [m].
+        baro_bias_rw: barometer-bias random walk [m/sqrt(s)].
+        baro_bias_sigma: initial barometer-bias sigma [m].
+        robust_fixes: Huber kernel on absolute fixes.
+        fixed_lag: window of the fixed-lag smoother [s].
+        filter_lag: window of the filter (>= largest delay for CAPTURE) [s].
+        final_covariance: compute position covariances of the final estimate.
+    """
+
+    mode: EstimatorMode = EstimatorMode.FIXED_LAG
+    delay_policy: DelayPolicy = DelayPolicy.CAPTURE
+    imu: ImuModelConfig = field(default_factory=ImuModelConfig)
+    timeline: TimelineConfig = field(default_factory=TimelineConfig)
+    smoother: SmootherConfig = field(default_factory=SmootherConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    baro_sigma: float = 0.5
+    baro_bias_rw: float = 0.05
+    baro_bias_sigma: float = 3.0
+    robust_fixes: bool = True
+    fixed_lag: float = 5.0
+    filter_lag: float = 0.8
+    final_covariance: bool = True

@@ -1,0 +1,370 @@
+"""One driver runs any estimator over a measurement stream in arrival order.
+
+The stream is IMU arrays plus a list of other measurements. The driver feeds
+the IMU up to each measurement's arrival time (keyframe states appear as the
+IMU passes them), attaches the measurement according to the delay policy,
+and records the *online* estimate of every state: the newest state's
+estimate as known when it was the newest state, before any later data.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field, replace
+
+import gtsam
+import numpy as np
+
+from vgnav.estimation import factors as F
+from vgnav.estimation.backends import (
+    IncrementalBackend,
+    batch_optimize,
+    batch_position_covariances,
+    read_state,
+)
+from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
+from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
+from vgnav.estimation.initialize import try_initialize
+from vgnav.estimation.measurements import (
+    BaroAltitude,
+    LandmarkPoseFix,
+    PositionFix,
+    RelativePose,
+    WorldDisplacement,
+    arrival_time,
+)
+from vgnav.estimation.timeline import GraphUpdate, StateEstimate, StateTimeline
+from vgnav.trajectory import Trajectory, xyzw_to_wxyz
+
+
+@dataclass(frozen=True)
+class MeasurementStream:
+    """Input of a run: IMU arrays and the other measurements (any order).
+
+    Attributes:
+        imu_t: (N,) IMU times [s]. imu_gyro, imu_accel: (N, 3) in the IMU frame.
+        measurements: every non-IMU measurement.
+    """
+
+    imu_t: np.ndarray
+    imu_gyro: np.ndarray
+    imu_accel: np.ndarray
+    measurements: tuple = ()
+
+
+@dataclass
+class RunStats:
+    """Counts and timings of one run."""
+
+    states: int = 0
+    updates: int = 0
+    rejected_old: int = 0
+    pending_dropped: int = 0
+    rebuilds: int = 0
+    update_times: list[float] = field(default_factory=list)
+    wall_time: float = 0.0
+    t_init: float | None = None
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Output of one run.
+
+    Attributes:
+        mode: the back-end used.
+        final: estimate of every state at the end (smoothed for smoothers).
+        online: the newest state's estimate as known at its time (None for batch).
+        stats: counts and per-update timings.
+    """
+
+    mode: EstimatorMode
+    final: Trajectory
+    online: Trajectory | None
+    stats: RunStats
+
+
+def _to_trajectory(times: list[float], ests: list[StateEstimate], covs: list[np.ndarray | None] | None
+                   ) -> Trajectory:
+    order = np.argsort(times)
+    t = np.asarray(times)[order]
+    p = np.array([ests[k].nav.pose().translation() for k in order]).reshape(-1, 3)
+    q = np.array([xyzw_to_wxyz(_quat_xyzw(ests[k].nav.pose())) for k in order]).reshape(-1, 4)
+    v = np.array([ests[k].nav.velocity() for k in order]).reshape(-1, 3)
+    cov = None
+    if covs is not None and all(c is not None for c in covs):
+        cov = np.array([covs[k] for k in order]).reshape(-1, 3, 3)
+    return Trajectory(t=t, p=p, q_wxyz=q, v=v, cov_p=cov)
+
+
+def _quat_xyzw(pose: gtsam.Pose3) -> np.ndarray:
+    q = pose.rotation().toQuaternion()  # gtsam Quaternion: w(), x(), y(), z()
+    return np.array([q.x(), q.y(), q.z(), q.w()])
+
+
+class _Run:
+    """State of one run (kept small: the logic lives in the methods)."""
+
+    def __init__(self, cfg: EstimatorConfig, with_baro: bool) -> None:
+        self.cfg = cfg
+        mode = cfg.mode
+        tl = cfg.timeline
+        bias_rw = cfg.baro_bias_rw if with_baro else None
+        if mode is EstimatorMode.FILTER:
+            lag = cfg.filter_lag
+            tl = replace(tl, split=False, horizon=min(tl.horizon, max(lag - 0.05, 0.0)), baro_bias_rw=bias_rw)
+            self.backend = MarginalizingFilter(FilterConfig(lag=lag))
+        else:
+            lag = None if mode is EstimatorMode.ISAM2 else cfg.fixed_lag
+            horizon = tl.horizon if lag is None else min(tl.horizon, lag - 0.5)
+            if horizon <= 0:
+                raise ValueError("fixed lag must exceed 0.5 s plus the largest measurement delay")
+            tl = replace(tl, split=True, horizon=horizon, baro_bias_rw=bias_rw)
+            self.backend = IncrementalBackend(replace(cfg.smoother, lag=lag))
+        self.timeline = StateTimeline(tl, cfg.imu)
+        self.batch_factors: dict[int, gtsam.NonlinearFactor] | None = {} if mode is EstimatorMode.BATCH else None
+        self.stats = RunStats()
+        self.online_t: list[float] = []
+        self.online_est: list[StateEstimate] = []
+        self.online_cov: list[np.ndarray | None] = []
+        self._recorded_newest: int | None = None
+        self.pending: list = []
+        self._queued = GraphUpdate()
+
+    # -- plumbing -----------------------------------------------------------
+    def apply(self, upd: GraphUpdate) -> None:
+        """Queue graph changes; they reach the back-end at the next :meth:`flush`."""
+        if upd.empty():
+            return
+        if self.batch_factors is not None:
+            for h in upd.removed:
+                self.batch_factors.pop(h, None)
+            for h, f in upd.factors:
+                self.batch_factors[h] = f
+        self._queued.merge(upd)
+
+    def flush(self) -> None:
+        """Send queued changes to the back-end as one update (one per keyframe, typically)."""
+        if self._queued.empty():
+            return
+        upd, self._queued = self._queued, GraphUpdate()
+        t0 = time.perf_counter()
+        self.backend.update(upd)
+        self.stats.update_times.append(time.perf_counter() - t0)
+        self.stats.updates += 1
+
+    def estimate(self, i: int) -> StateEstimate:
+        self.flush()
+        return self.backend.estimate(i)
+
+    def record_online(self) -> None:
+        """Record the newest state's estimate once, before later data touch it."""
+        if not self.timeline.chain:
+            return
+        newest = self.timeline.chain[-1]
+        if newest == self._recorded_newest:
+            return
+        self._recorded_newest = newest
+        self.flush()
+        self.online_t.append(self.timeline.state_time[newest])
+        self.online_est.append(self.estimate(newest))
+        self.online_cov.append(self.backend.position_covariance(newest))
+
+    # -- measurements -------------------------------------------------------
+    def attach(self, m) -> bool:
+        """Try to add m; False if it must wait for more IMU."""
+        tl = self.timeline
+        policy = self.cfg.delay_policy
+        if isinstance(m, (RelativePose, WorldDisplacement)):
+            i, u1 = tl.state_at(m.t_from, self.estimate)
+            if i is None:
+                return self._not_yet(m.t_from)
+            self.apply(u1)
+            j, u2 = tl.state_at(m.t_to, self.estimate)
+            if j is None:
+                return self._not_yet(m.t_to)
+            upd = u2
+            tl.add_factor(upd, F.binary_factor(i, j, m))
+            self.apply(upd)
+            return True
+        t_use = m.t
+        if isinstance(m, BaroAltitude):
+            t_use = self._nearest_keyframe(m.t)
+        elif policy is not DelayPolicy.CAPTURE and arrival_time(m) > m.t:
+            t_use = arrival_time(m)
+            if policy is DelayPolicy.SHIFT_FORWARD and isinstance(m, PositionFix):
+                shifted = self._shift_forward(m)
+                if shifted is None:
+                    return self._not_yet(t_use)
+                m = shifted
+        i, upd = tl.state_at(t_use, self.estimate)
+        if i is None:
+            return self._not_yet(t_use)
+        tl.add_factor(upd, F.unary_factor(i, m))
+        self.apply(upd)
+        return True
+
+    def _not_yet(self, t: float) -> bool:
+        # Future (IMU not there yet): wait; past the horizon: dropped (counted by the timeline).
+        return not (t > self.timeline.imu_end + 1e-9)
+
+    def _nearest_keyframe(self, t: float) -> float:
+        tl = self.timeline
+        t0 = tl.times[0] if tl.times else t
+        dt = 1.0 / tl.cfg.keyframe_rate_hz
+        return t0 + round((t - t0) / dt) * dt
+
+    def _predict_position(self, t: float) -> np.ndarray | None:
+        tl = self.timeline
+        import bisect
+        j = bisect.bisect_right(tl.times, t) - 1
+        if j < 0 or t > tl.imu_end + 1e-9:
+            return None
+        s = tl.chain[j]
+        est = self.estimate(s)
+        ts = tl.state_time[s]
+        if t - ts < 1e-9:
+            return est.nav.pose().translation()
+        pim = tl.preintegrate(ts, t, est.bias)
+        return pim.predict(est.nav, est.bias).pose().translation()
+
+    def _shift_forward(self, m: PositionFix) -> PositionFix | None:
+        p_cap = self._predict_position(m.t)
+        p_arr = self._predict_position(arrival_time(m))
+        if p_cap is None or p_arr is None:
+            return None
+        return replace(m, p_world=np.asarray(m.p_world) + (p_arr - p_cap), t=arrival_time(m))
+
+    # -- end ----------------------------------------------------------------
+    def finish(self) -> tuple[list[float], list[StateEstimate], list[np.ndarray | None] | None]:
+        self.flush()
+        tl = self.timeline
+        idx = list(tl.chain)
+        times = [tl.state_time[i] for i in idx]
+        if self.batch_factors is not None:
+            graph = gtsam.NonlinearFactorGraph()
+            for h in sorted(self.batch_factors):
+                graph.add(self.batch_factors[h])
+            initial = gtsam.Values()
+            ests = self.backend.final_estimates(list(tl.state_time))
+            for i, e in ests.items():
+                initial.insert(F.X(i), e.nav.pose())
+                initial.insert(F.V(i), e.nav.velocity())
+                initial.insert(F.B(i), e.bias)
+                if tl.cfg.baro_bias_rw is not None:
+                    initial.insert(F.Z(i), e.baro_bias)
+            result = batch_optimize(graph, initial, self.cfg.smoother)
+            covs = batch_position_covariances(graph, result, idx) if self.cfg.final_covariance else None
+            return times, [read_state(result, i) for i in idx], covs
+        final = self.backend.final_estimates(idx)
+        keep = [k for k, i in enumerate(idx) if i in final]
+        covs = None
+        if self.cfg.final_covariance:
+            covs = [self.backend.position_covariance(idx[k]) for k in keep]
+        return [times[k] for k in keep], [final[idx[k]] for k in keep], covs
+
+
+def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=None) -> RunResult:
+    """Run one estimator over a stream in arrival order.
+
+    Args:
+        stream: IMU arrays and other measurements.
+        cfg: estimator options (``cfg.mode`` picks the back-end).
+        progress: optional callable(fraction) for progress reporting.
+
+    Returns:
+        RunResult with the final and (online modes) online trajectories.
+    """
+    wall0 = time.perf_counter()
+    with_baro = any(isinstance(m, BaroAltitude) for m in stream.measurements)
+    run = _Run(cfg, with_baro)
+    meas = sorted(stream.measurements, key=lambda m: (arrival_time(m), m.t))
+    imu_t, gyro, accel = (np.asarray(stream.imu_t, float), np.asarray(stream.imu_gyro, float),
+                          np.asarray(stream.imu_accel, float))
+    if imu_t.size < 2:
+        raise ValueError("the stream needs IMU samples")
+    fed = 0
+    started = False
+    fixes_seen: list[PositionFix] = []
+    poses_seen: list[LandmarkPoseFix] = []
+    tl = run.timeline
+
+    def feed_until(t_end: float) -> None:
+        nonlocal fed
+        k = int(np.searchsorted(imu_t, t_end, side="right"))
+        while fed < k:
+            # Feed in blocks of at most one keyframe so online records are exact.
+            step = int(max(1, min(k - fed, 40)))
+            if started:
+                nxt = tl.next_keyframe
+                if nxt is not None and run.timeline.times:
+                    run.record_online()
+            tl.add_imu(imu_t[fed:fed + step], gyro[fed:fed + step], accel[fed:fed + step])
+            fed += step
+            if started:
+                run.apply(tl.advance(run.estimate))
+                _retry_pending()
+
+    def _retry_pending() -> None:
+        if not run.pending:
+            return
+        still = []
+        for m in run.pending:
+            if not run.attach(m):
+                still.append(m)
+        run.pending = still
+
+    n_total = len(meas)
+    for n, m in enumerate(meas):
+        a = arrival_time(m)
+        if started and a > tl.times[-1]:
+            run.record_online()
+        feed_until(a)
+        if not started:
+            if isinstance(m, PositionFix):
+                fixes_seen.append(m)
+            elif isinstance(m, LandmarkPoseFix):
+                poses_seen.append(m)
+            else:
+                continue
+            t_last = (fixes_seen or poses_seen)[-1].t
+            win = (imu_t >= t_last - cfg.init.window) & (imu_t <= t_last)
+            init = try_initialize(fixes_seen, poses_seen, accel[win], cfg.init)
+            if init is None:
+                continue
+            t0, prior = init
+            prior = replace(prior, sigma_baro_bias=cfg.baro_bias_sigma)
+            # Keep IMU from t0 on only (the timeline starts there).
+            k0 = max(int(np.searchsorted(imu_t, t0, side="right")) - 1, 0)
+            tl._imu_t, tl._imu_g, tl._imu_a = imu_t[k0:fed].copy(), gyro[k0:fed].copy(), accel[k0:fed].copy()
+            run.apply(tl.start(t0, prior))
+            run.stats.t_init = t0
+            started = True
+            run.apply(tl.advance(run.estimate))
+            # Fixes already seen after t0 are used now.
+            for f in fixes_seen + poses_seen:
+                if f.t > t0 + tl.cfg.attach_tolerance and not run.attach(f):
+                    run.pending.append(f)
+            continue
+        if not run.attach(m):
+            run.pending.append(m)
+        if progress is not None and n % 200 == 0:
+            progress(n / max(n_total, 1))
+    if not started:
+        raise ValueError("the estimator could not initialise: no usable position fix or landmark pose "
+                         "(with motion, or an initial heading)")
+    feed_until(imu_t[-1])
+    run.record_online()
+    run.stats.pending_dropped = len(run.pending)
+    run.stats.rejected_old = tl.rejected_old
+    if tl.rejected_old:
+        warnings.warn(f"{tl.rejected_old} measurement(s) older than the {tl.cfg.horizon:.2f} s horizon were dropped")
+    times, ests, covs = run.finish()
+    final = _to_trajectory(times, ests, covs)
+    online = None
+    if cfg.mode.online:
+        online = _to_trajectory(run.online_t, run.online_est, run.online_cov)
+    run.stats.states = len(tl.state_time)
+    run.stats.rebuilds = getattr(run.backend, "rebuilds", 0)
+    run.stats.wall_time = time.perf_counter() - wall0
+    return RunResult(mode=cfg.mode, final=final, online=online, stats=run.stats)

@@ -1,0 +1,200 @@
+"""EKF-compatible filter over the same GTSAM factors.
+
+"EKF-compatible" means: the estimator keeps a Gaussian over the newest state
+only (plus, optionally, the states of a short lag window so that delayed
+measurements can still be applied at their capture time), and every update
+
+1. linearises each new factor **once**, at the current mean of old keys and the
+   IMU prediction of new keys (exactly an EKF's linearisation points),
+2. solves the resulting linear least-squares problem together with the prior
+   (square-root information form, by Householder QR), and
+3. marginalises every key older than the window, keeping only the Schur
+   complement (the covariance sub-block) — the past is never revisited.
+
+For linear-Gaussian models this is algebraically identical to a textbook
+Kalman filter (predict = IMU/dynamics factor, update = measurement factor);
+``tests/test_filter_kf.py`` checks it to 1e-9. With ``lag = 0`` it is a plain
+EKF; with a lag it is an EKF with stochastic clones of the window states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from scipy.linalg import solve_triangular
+
+from vgnav.estimation.backends import position_covariance_world, read_state
+from vgnav.estimation.factors import key_dim
+from vgnav.estimation.timeline import GraphUpdate, StateEstimate
+from gtsam.symbol_shorthand import X
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Options of the EKF-compatible filter.
+
+    Attributes:
+        lag: states younger than newest - lag stay in the joint Gaussian [s]
+            (must exceed the largest measurement delay to apply delayed
+            measurements at capture time; 0 = plain EKF).
+    """
+
+    lag: float = 0.0
+
+
+class MarginalizingFilter:
+    """Square-root-information EKF over arbitrary GTSAM keys.
+
+    ``dim_of(key)`` gives each key's tangent dimension. The state is the mean
+    (``values``) and an upper-triangular ``R`` with ``R^T R`` = information,
+    columns ordered as ``keys``.
+    """
+
+    def __init__(self, cfg: FilterConfig = FilterConfig(), dim_of=key_dim) -> None:
+        self.cfg = cfg
+        self.dim_of = dim_of
+        self.keys: list[int] = []
+        self.key_time: dict[int, float] = {}
+        self.values = gtsam.Values()
+        self.R = np.zeros((0, 0))
+        self._cache: dict[int, StateEstimate] = {}
+        self._cache_cov: dict[int, np.ndarray] = {}
+        self.keep_marginal_covariances = True
+        self.updates = 0
+
+    # -- core ---------------------------------------------------------------
+    def update(self, upd: GraphUpdate) -> None:
+        """Absorb new factors (and new keys) with one linearisation."""
+        if upd.removed:
+            raise ValueError("the filter cannot remove absorbed factors: use ghost states (split=False)")
+        if not upd.factors and not upd.timestamps:
+            return
+        new_keys = [k for k in upd.values.keys() if k not in self.key_time]
+        lin = gtsam.Values(self.values)
+        for k in new_keys:
+            lin.insert(_one(upd.values, k))
+        keys = self.keys + new_keys
+        offs, n = {}, 0
+        for k in keys:
+            offs[k] = n
+            n += self.dim_of(k)
+        blocks_A, blocks_b = [], []
+        if self.R.size:
+            Rp = np.zeros((self.R.shape[0], n))
+            Rp[:, : self.R.shape[1]] = self.R
+            blocks_A.append(Rp)
+            blocks_b.append(np.zeros(self.R.shape[0]))
+        for _, f in upd.factors:
+            lf = f.linearize(lin)
+            if lf is None:
+                continue
+            A, b = lf.jacobian()
+            row = np.zeros((A.shape[0], n))
+            c = 0
+            for k in lf.keys():
+                d = self.dim_of(k)
+                row[:, offs[k]:offs[k] + d] = A[:, c:c + d]
+                c += d
+            blocks_A.append(row)
+            blocks_b.append(b)
+        A = np.vstack(blocks_A)
+        b = np.concatenate(blocks_b)
+        # Order: keys to marginalise first, kept keys after.
+        self.key_time.update(upd.timestamps)
+        newest = max(self.key_time.values())
+        marg = [k for k in keys if self.key_time[k] < newest - self.cfg.lag - 1e-9]
+        keep = [k for k in keys if k not in set(marg)]
+        perm = np.concatenate([np.arange(offs[k], offs[k] + self.dim_of(k)) for k in marg + keep]).astype(int)
+        Ap = A[:, perm]
+        if Ap.shape[0] < n:
+            raise np.linalg.LinAlgError("under-determined filter update (missing prior?)")
+        Q, Rfull = np.linalg.qr(np.column_stack([Ap, b]), mode="reduced")
+        Rfull = Rfull[:n]
+        Rtri, d = Rfull[:, :n], Rfull[:, n]
+        delta_p = solve_triangular(Rtri, d, check_finite=False)
+        delta = np.empty(n)
+        delta[perm] = delta_p
+        vv = gtsam.VectorValues()
+        for k in keys:
+            vv.insert(k, delta[offs[k]:offs[k] + self.dim_of(k)])
+        post = lin.retract(vv)
+        nm = sum(self.dim_of(k) for k in marg)
+        self.R = Rtri[nm:, nm:].copy()
+        poffs, c = {}, 0
+        for k in marg + keep:
+            poffs[k] = c
+            c += self.dim_of(k)
+        for k in marg:
+            sym = gtsam.Symbol(k)
+            if self.dim_of is key_dim and chr(sym.chr()) == "x":
+                try:
+                    self._cache[sym.index()] = read_state(post, sym.index())
+                except RuntimeError:
+                    pass
+                if self.keep_marginal_covariances:
+                    o = poffs[k]
+                    E = np.zeros((n, 6))
+                    E[o:o + 6] = np.eye(6)
+                    Y = solve_triangular(Rtri, E, trans="T", check_finite=False)  # R^-T E
+                    cov = Y.T @ Y
+                    self._cache_cov[sym.index()] = position_covariance_world(post.atPose3(k), cov)
+            del self.key_time[k]
+        self.values = gtsam.Values()
+        for k in keep:
+            self.values.insert(_one(post, k))
+        self.keys = keep
+        self.updates += 1
+
+    def covariance(self, keys: list[int]) -> np.ndarray:
+        """Joint covariance of ``keys`` (tangent space at the mean).
+
+        Only the needed rows of R^-1 are formed: Y = R^-T E with E selecting
+        the keys' columns, and Sigma_kk = Y^T Y.
+        """
+        offs, n = {}, 0
+        for k in self.keys:
+            offs[k] = n
+            n += self.dim_of(k)
+        idx = np.concatenate([np.arange(offs[k], offs[k] + self.dim_of(k)) for k in keys])
+        E = np.zeros((n, idx.size))
+        E[idx, np.arange(idx.size)] = 1.0
+        Y = solve_triangular(self.R, E, trans="T", check_finite=False)
+        return Y.T @ Y
+
+    # -- backend protocol ---------------------------------------------------
+    def estimate(self, i: int) -> StateEstimate:
+        """Current mean of state i (its value when it left the window, once marginalised)."""
+        if self.values.exists(X(i)):
+            return read_state(self.values, i)
+        if i in self._cache:
+            return self._cache[i]
+        raise KeyError(f"state {i} is unknown to the filter")
+
+    def position_covariance(self, i: int) -> np.ndarray | None:
+        """World-frame position covariance of state i (as it left the window, once marginalised)."""
+        if not self.values.exists(X(i)):
+            return self._cache_cov.get(i)
+        return position_covariance_world(self.values.atPose3(X(i)), self.covariance([X(i)]))
+
+    def final_estimates(self, indices: list[int]) -> dict[int, StateEstimate]:
+        out = {}
+        for i in indices:
+            try:
+                out[i] = self.estimate(i)
+            except KeyError:
+                pass
+        return out
+
+
+def _one(values: gtsam.Values, key: int) -> gtsam.Values:
+    """Copy one key of any vgnav type (or a Vector for foreign keys)."""
+    from vgnav.estimation.backends import _single
+
+    try:
+        return _single(values, key)
+    except (RuntimeError, KeyError):
+        out = gtsam.Values()
+        out.insert(key, values.atVector(key))
+        return out

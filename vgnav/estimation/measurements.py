@@ -1,0 +1,247 @@
+"""Typed measurements consumed by every estimator.
+
+All times are float seconds on the estimator clock (nanoseconds since the
+flight's first IMU stamp, divided by 1e9). Frames: world ENU, body FLU.
+Covariances are in the units of the value. ``arrival`` is when the estimator
+may first use a measurement (>= capture time ``t``); ``None`` means at once.
+
+Every measurement here becomes GTSAM factors in exactly one place:
+:mod:`vgnav.estimation.factors`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _vec(x: np.ndarray, n: int, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be {n} finite numbers, got {x!r}")
+    a.setflags(write=False)
+    return a
+
+
+def _cov(c: np.ndarray, n: int, name: str) -> np.ndarray:
+    m = np.asarray(c, dtype=float)
+    if m.shape == (n,):
+        m = np.diag(m)
+    if m.shape != (n, n) or not np.all(np.isfinite(m)):
+        raise ValueError(f"{name} must be a finite {n}x{n} covariance")
+    if not np.allclose(m, m.T, atol=1e-12 * max(1.0, float(np.abs(m).max()))):
+        raise ValueError(f"{name} must be symmetric")
+    if np.linalg.eigvalsh(m).min() <= 0:
+        raise ValueError(f"{name} must be positive definite")
+    m = m.copy()
+    m.setflags(write=False)
+    return m
+
+
+def _check_time(t: float, arrival: float | None) -> None:
+    if not np.isfinite(t):
+        raise ValueError("measurement time must be finite")
+    if arrival is not None and arrival < t - 1e-12:
+        raise ValueError(f"arrival {arrival} precedes capture {t}")
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One IMU sample, valid from ``t`` until the next sample (zero-order hold).
+
+    Attributes:
+        t: sample time [s].
+        gyro: angular rate in the IMU frame [rad/s].
+        accel: specific force in the IMU frame [m/s^2].
+    """
+
+    t: float
+    gyro: np.ndarray
+    accel: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "gyro", _vec(self.gyro, 3, "gyro"))
+        object.__setattr__(self, "accel", _vec(self.accel, 3, "accel"))
+
+
+@dataclass(frozen=True)
+class PositionFix:
+    """Absolute position of the body (or of a lever-arm point) in world ENU.
+
+    Attributes:
+        t: capture time [s].
+        p_world: measured position [m].
+        cov: 3x3 covariance [m^2] (a (3,) vector means diagonal).
+        arrival: time the fix becomes available [s] (None: at capture).
+        lever_arm_body: antenna / reference point in the body frame [m] (None: body origin).
+        robust: use a robust (Huber) kernel for this fix.
+    """
+
+    t: float
+    p_world: np.ndarray
+    cov: np.ndarray
+    arrival: float | None = None
+    lever_arm_body: np.ndarray | None = None
+    robust: bool = False
+
+    def __post_init__(self) -> None:
+        _check_time(self.t, self.arrival)
+        object.__setattr__(self, "p_world", _vec(self.p_world, 3, "p_world"))
+        object.__setattr__(self, "cov", _cov(self.cov, 3, "cov"))
+        if self.lever_arm_body is not None:
+            object.__setattr__(self, "lever_arm_body", _vec(self.lever_arm_body, 3, "lever_arm_body"))
+
+
+@dataclass(frozen=True)
+class BaroAltitude:
+    """Barometric altitude: body height above the origin's ellipsoidal height [m].
+
+    Attributes:
+        t: capture time [s].
+        altitude: measured height [m] (includes the sensor's slow drift, estimated as a bias).
+        sigma: white-noise standard deviation [m].
+    """
+
+    t: float
+    altitude: float
+    sigma: float
+    arrival: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_time(self.t, self.arrival)
+        if not (np.isfinite(self.altitude) and np.isfinite(self.sigma) and self.sigma > 0):
+            raise ValueError("baro altitude and sigma must be finite, sigma > 0")
+
+
+@dataclass(frozen=True)
+class LandmarkPoseFix:
+    """Full 6-DoF body pose from landmark PnP / COPOSIT.
+
+    Attributes:
+        t: capture time [s].
+        world_T_body: 4x4 rigid transform (body pose in the world).
+        cov: 6x6 covariance in GTSAM Pose3 tangent order [rot (rad), trans (m)], body frame.
+        arrival: availability time [s].
+    """
+
+    t: float
+    world_T_body: np.ndarray
+    cov: np.ndarray
+    arrival: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_time(self.t, self.arrival)
+        T = np.asarray(self.world_T_body, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("world_T_body must be a finite 4x4 matrix")
+        object.__setattr__(self, "world_T_body", T.copy())
+        object.__setattr__(self, "cov", _cov(self.cov, 6, "cov"))
+
+
+@dataclass(frozen=True)
+class RelativePose:
+    """Relative body pose between two capture times (visual odometry).
+
+    Attributes:
+        t_from, t_to: capture times of the two frames [s], t_from < t_to.
+        from_T_to: 4x4 pose of body(t_to) in body(t_from).
+        cov: 6x6 covariance, GTSAM Pose3 tangent order [rot, trans].
+        arrival: availability time [s].
+    """
+
+    t_from: float
+    t_to: float
+    from_T_to: np.ndarray
+    cov: np.ndarray
+    arrival: float | None = None
+
+    @property
+    def t(self) -> float:
+        return self.t_to
+
+    def __post_init__(self) -> None:
+        _check_time(self.t_to, self.arrival)
+        if not self.t_from < self.t_to:
+            raise ValueError("RelativePose needs t_from < t_to")
+        T = np.asarray(self.from_T_to, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("from_T_to must be a finite 4x4 matrix")
+        object.__setattr__(self, "from_T_to", T.copy())
+        object.__setattr__(self, "cov", _cov(self.cov, 6, "cov"))
+
+
+@dataclass(frozen=True)
+class WorldDisplacement:
+    """Displacement of the body between two times, in world axes (planar VO, scale from baro).
+
+    ``axes`` selects which world axes are measured: (0, 1) = horizontal E, N.
+
+    Attributes:
+        t_from, t_to: capture times [s].
+        d_world: p(t_to) - p(t_from) on the selected axes [m].
+        cov: covariance on those axes [m^2].
+        axes: world axis indices measured.
+        arrival: availability time [s].
+    """
+
+    t_from: float
+    t_to: float
+    d_world: np.ndarray
+    cov: np.ndarray
+    axes: tuple[int, ...] = (0, 1)
+    arrival: float | None = None
+
+    @property
+    def t(self) -> float:
+        return self.t_to
+
+    def __post_init__(self) -> None:
+        _check_time(self.t_to, self.arrival)
+        if not self.t_from < self.t_to:
+            raise ValueError("WorldDisplacement needs t_from < t_to")
+        n = len(self.axes)
+        if not (1 <= n <= 3 and all(a in (0, 1, 2) for a in self.axes) and len(set(self.axes)) == n):
+            raise ValueError("axes must be distinct indices among 0, 1, 2")
+        object.__setattr__(self, "d_world", _vec(self.d_world, n, "d_world"))
+        object.__setattr__(self, "cov", _cov(self.cov, n, "cov"))
+
+
+@dataclass(frozen=True)
+class WorldVelocity:
+    """Body velocity in world axes (optical flow + altitude). ``axes`` as in WorldDisplacement.
+
+    Attributes:
+        t: capture time [s].
+        v_world: velocity on the selected axes [m/s].
+        cov: covariance [m^2/s^2].
+        axes: world axis indices measured ((0, 1): horizontal).
+        arrival: availability time [s].
+    """
+
+    t: float
+    v_world: np.ndarray
+    cov: np.ndarray
+    axes: tuple[int, ...] = (0, 1)
+    arrival: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_time(self.t, self.arrival)
+        n = len(self.axes)
+        if not (1 <= n <= 3 and all(a in (0, 1, 2) for a in self.axes) and len(set(self.axes)) == n):
+            raise ValueError("axes must be distinct indices among 0, 1, 2")
+        object.__setattr__(self, "v_world", _vec(self.v_world, n, "v_world"))
+        object.__setattr__(self, "cov", _cov(self.cov, n, "cov"))
+
+
+#: Measurements attached to one state (at capture time ``t``).
+UnaryMeasurement = PositionFix | BaroAltitude | LandmarkPoseFix | WorldVelocity
+#: Measurements between two states.
+BinaryMeasurement = RelativePose | WorldDisplacement
+Measurement = ImuSample | UnaryMeasurement | BinaryMeasurement
+
+
+def arrival_time(m: Measurement) -> float:
+    """When the estimator may use ``m`` [s]."""
+    a = getattr(m, "arrival", None)
+    return float(m.t if a is None else a)

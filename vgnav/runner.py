@@ -1,0 +1,183 @@
+"""Run estimators over a flight, write their outputs, compare them.
+
+Library side of ``vgnav run`` and ``vgnav demo``. Output files per mode
+(``DIR/<mode>.tum`` etc.) are listed in docs/cli.md. TUM times are absolute
+seconds (flight stamps / 1e9), so ``vgnav eval DIR/batch.tum FLIGHT`` works.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from vgnav.errors import VgnavError
+from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
+from vgnav.estimation.driver import RunResult, run_estimator
+from vgnav.estimation.factors import ImuModelConfig
+from vgnav.estimation.stream import StreamOptions, flight_stream, groundtruth_trajectory
+from vgnav.flight import NS_PER_S, Flight
+from vgnav.io.tum import write_cov_csv, write_tum
+from vgnav.metrics.align import Alignment
+from vgnav.metrics.evaluate import EvalReport, evaluate
+from vgnav.trajectory import Trajectory
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """What ``run_flight`` runs.
+
+    Attributes:
+        modes: back-ends to run, in order.
+        base: estimator options shared by all modes (mode and IMU noise are set per flight).
+        stream: which sensors feed the estimators.
+    """
+
+    modes: tuple[EstimatorMode, ...] = tuple(EstimatorMode)
+    base: EstimatorConfig = field(default_factory=EstimatorConfig)
+    stream: StreamOptions = field(default_factory=StreamOptions)
+
+
+@dataclass(frozen=True)
+class ModeOutcome:
+    """One mode's result and (with ground truth) its evaluation."""
+
+    result: RunResult
+    final_report: EvalReport | None
+    online_report: EvalReport | None
+
+
+def estimator_config(flight: Flight, mode: EstimatorMode, base: EstimatorConfig) -> EstimatorConfig:
+    """The estimator options for ``flight`` in ``mode`` (IMU noise and mounting from sensor.yaml)."""
+    imu = replace(base.imu, noise=flight.imu.noise, body_T_imu=flight.imu.body_T_sensor)
+    return replace(base, mode=mode, imu=imu)
+
+
+def _evaluate(est: Trajectory, gt: Trajectory | None) -> EvalReport | None:
+    if gt is None:
+        return None
+    inside = (est.t >= gt.t[0]) & (est.t <= gt.t[-1])
+    if inside.sum() < 2:
+        return None
+    return evaluate(est.select(inside), gt, align=Alignment.NONE, cov=None)
+
+
+def run_flight(flight: Flight, opts: RunOptions = RunOptions(), progress=None) -> dict[EstimatorMode, ModeOutcome]:
+    """Run every requested mode over ``flight`` (measurements in arrival order).
+
+    Raises:
+        VgnavError: when the flight cannot be estimated (e.g. nothing to initialise from).
+    """
+    stream = flight_stream(flight, opts.stream)
+    gt = groundtruth_trajectory(flight)
+    out: dict[EstimatorMode, ModeOutcome] = {}
+    for mode in opts.modes:
+        cfg = estimator_config(flight, mode, opts.base)
+        try:
+            res = run_estimator(stream, cfg)
+        except ValueError as exc:
+            raise VgnavError(f"{flight.name}: {mode.value}: {exc}") from exc
+        out[mode] = ModeOutcome(res, _evaluate(res.final, gt),
+                                None if res.online is None else _evaluate(res.online, gt))
+        if progress is not None:
+            progress(mode)
+    return out
+
+
+def _abs_times(traj: Trajectory, t0_ns: int) -> Trajectory:
+    return replace(traj, t=traj.t + t0_ns / NS_PER_S)
+
+
+def write_outputs(flight: Flight, outcomes: dict[EstimatorMode, ModeOutcome], out_dir: str | Path) -> list[Path]:
+    """Write ``<mode>.tum``, ``<mode>_online.tum``, ``<mode>_cov.csv``, ``<mode>_online_cov.csv``
+    and ``metrics.json`` (with ground truth) into ``out_dir``. Returns the written paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    t0 = flight.t0_ns
+    for mode, oc in outcomes.items():
+        name = mode.value
+        for suffix, traj in (("", oc.result.final), ("_online", oc.result.online)):
+            if traj is None:
+                continue
+            ta = _abs_times(traj, t0)
+            write_tum(out / f"{name}{suffix}.tum", ta)
+            written.append(out / f"{name}{suffix}.tum")
+            if traj.cov_p is not None:
+                write_cov_csv(out / f"{name}{suffix}_cov.csv", ta.t, traj.cov_p)
+                written.append(out / f"{name}{suffix}_cov.csv")
+    if any(oc.final_report is not None for oc in outcomes.values()):
+        metrics = metrics_dict(outcomes)
+        path = out / "metrics.json"
+        fd, tmp = tempfile.mkstemp(dir=out, prefix=".metrics.", suffix=".tmp")
+        with os.fdopen(fd, "w") as fh:
+            json.dump(metrics, fh, indent=2, allow_nan=False)
+        os.replace(tmp, path)
+        written.append(path)
+    return written
+
+
+def _nees(traj: Trajectory | None, gt: Trajectory | None) -> float | None:
+    if traj is None or gt is None or traj.cov_p is None:
+        return None
+    inside = (traj.t >= gt.t[0]) & (traj.t <= gt.t[-1])
+    e = traj.p[inside] - gt.interpolate(traj.t[inside]).p
+    c = traj.cov_p[inside]
+    return float(np.mean(np.einsum("ni,ni->n", e, np.linalg.solve(c, e[..., None])[..., 0])))
+
+
+def _summary(rep: EvalReport | None) -> dict | None:
+    if rep is None:
+        return None
+    d = rep.to_dict()
+    return d
+
+
+def metrics_dict(outcomes: dict[EstimatorMode, ModeOutcome]) -> dict:
+    """JSON-friendly metrics per mode (final and online)."""
+    out = {}
+    for mode, oc in outcomes.items():
+        st = oc.result.stats
+        ut = np.asarray(st.update_times) * 1e3
+        out[mode.value] = {
+            "final": _summary(oc.final_report),
+            "online": _summary(oc.online_report),
+            "states": st.states,
+            "updates": st.updates,
+            "rejected_old_measurements": st.rejected_old,
+            "rebuilds": st.rebuilds,
+            "wall_time_s": st.wall_time,
+            "update_ms_median": float(np.median(ut)) if ut.size else None,
+            "update_ms_p95": float(np.percentile(ut, 95)) if ut.size else None,
+        }
+    return out
+
+
+def comparison_table(outcomes: dict[EstimatorMode, ModeOutcome], gt: Trajectory | None = None) -> str:
+    """Plain-text comparison of the modes (RMSE = SatLoc's MLE; success = share of length under 25 m)."""
+    head = (f"{'mode':<10} {'final RMSE':>10} {'final max':>9} {'online RMSE':>11} {'online max':>10} "
+            f"{'success':>7} {'NEES':>6} {'states':>6} {'upd ms':>6} {'time s':>6}")
+    lines = [head, "-" * len(head)]
+
+    def f(x: float | None, w: int, p: int = 2) -> str:
+        return f"{x:>{w}.{p}f}" if x is not None and np.isfinite(x) else f"{'-':>{w}}"
+
+    for mode, oc in outcomes.items():
+        fr, orp = oc.final_report, oc.online_report
+        st = oc.result.stats
+        nees = _nees(oc.result.online if oc.result.online is not None else oc.result.final, gt)
+        succ = (orp or fr).success_rate * 100 if (orp or fr) is not None else None
+        lines.append(
+            f"{mode.value:<10} {f(fr.raw.rmse if fr else None, 10)} {f(fr.raw.max if fr else None, 9)} "
+            f"{f(orp.raw.rmse if orp else None, 11)} {f(orp.raw.max if orp else None, 10)} {f(succ, 6, 1)}% "
+            f"{f(nees, 6)} {st.states:>6} {f(float(np.median(st.update_times)) * 1e3 if st.update_times else None, 6)} "
+            f"{f(st.wall_time, 6, 1)}")
+    return "\n".join(lines)
+
+
+__all__ = ["RunOptions", "ModeOutcome", "run_flight", "write_outputs", "comparison_table", "metrics_dict",
+           "estimator_config", "DelayPolicy"]
