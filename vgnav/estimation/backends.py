@@ -44,8 +44,8 @@ def isam2_params(cfg: SmootherConfig) -> gtsam.ISAM2Params:
     p.setFactorization("QR")
     p.relinearizeSkip = cfg.relinearize_skip
     thr = gtsam.ISAM2ThresholdMap()
-    k = cfg.relinearize_threshold
-    thr.insert(("x", np.full(6, k)))
+    k = cfg.relinearize_threshold  # [m] and [m/s]; rotations 1/10 of it [rad]
+    thr.insert(("x", np.r_[np.full(3, 0.1 * k), np.full(3, k)]))
     thr.insert(("v", np.full(3, k)))
     thr.insert(("b", np.full(6, k * 1e-2)))  # biases move little: own, tighter threshold
     thr.insert(("z", np.full(1, k)))
@@ -77,6 +77,7 @@ class IncrementalBackend:
         self._cache_cov: dict[int, np.ndarray] = {}  # their world position covariances
         self._key_time: dict[int, float] = {}
         self._newest = -np.inf
+        self._updates_since_prune = 0
         self._values = gtsam.Values()                 # last good estimate (for rebuilds)
         self.rebuilds = 0
         self._make()
@@ -107,14 +108,11 @@ class IncrementalBackend:
             sym = gtsam.Symbol(k)
             if chr(sym.chr()) == "x":
                 i = sym.index()
-                try:
-                    keys = [X(i), V(i), B(i)] + ([Z(i)] if Z(i) in self._key_time else [])
-                    self._cache[i] = read_state(self._estimate_keys(keys), i)
-                    cov = self.position_covariance(i)
-                    if cov is not None:
-                        self._cache_cov[i] = cov
-                except RuntimeError:
-                    pass
+                keys = [X(i), V(i), B(i)] + ([Z(i)] if Z(i) in self._key_time else [])
+                self._cache[i] = read_state(self._estimate_keys(keys), i)
+                cov = self.position_covariance(i)
+                if cov is not None:
+                    self._cache_cov[i] = cov
         graph = gtsam.NonlinearFactorGraph()
         for _, f in upd.factors:
             graph.add(f)
@@ -128,7 +126,7 @@ class IncrementalBackend:
                 stamps = {k: float(t) for k, t in upd.timestamps.items()}
                 self._solver.update(graph, upd.values, stamps, remove)
                 res = self._solver.getISAM2Result()
-        except RuntimeError as exc:  # GTSAM raises RuntimeError subclasses
+        except (RuntimeError, IndexError) as exc:  # GTSAM's exceptions arrive as these
             warnings.warn(f"iSAM2 update failed ({exc}); rebuilding from the last good estimate")
             self._rebuild(upd)
             return
@@ -139,6 +137,10 @@ class IncrementalBackend:
         if self.cfg.lag is not None:
             for k in self._expiring(newest):
                 del self._key_time[k]
+            self._updates_since_prune += 1
+            if self._updates_since_prune >= 100:
+                self._prune()
+                self._updates_since_prune = 0
         self._remember(upd)
 
     def _remember(self, upd: GraphUpdate) -> None:
@@ -156,43 +158,80 @@ class IncrementalBackend:
                     self._values.erase(k)
 
     def _rebuild(self, upd: GraphUpdate) -> None:
-        """Fresh solver from the retained factors and the last good values."""
+        """Fresh solver after a failed update (GTSAM's ISAM2 is unusable after an exception).
+
+        Starts from the old solver's last estimate (``_values`` if even that
+        fails), re-adds the retained factors plus, in fixed-lag mode, GTSAM's
+        marginal factors on the window's oldest states, then the failed
+        update. If the update itself is the problem, it is retried without
+        its new factors (they are dropped with a warning).
+        """
         self.rebuilds += 1
+        try:
+            values = self._solver.calculateEstimate()
+        except (RuntimeError, IndexError):
+            values = gtsam.Values(self._values)
+        marginal: list[gtsam.NonlinearFactor] = []
+        if self.cfg.lag is not None:
+            ours = set(self._handle_index.values())
+            old = self._isam.getFactorsUnsafe()
+            for idx in range(old.size()):
+                if idx not in ours and old.exists(idx):
+                    f = old.at(idx)  # GTSAM's marginal factors (the failed update's may be here too)
+                    if all(values.exists(k) and k in self._key_time for k in f.keys()):
+                        marginal.append(f)
         for h in upd.removed:
             self._handle_factor.pop(h, None)
-        factors = dict(self._handle_factor)
-        for h, f in upd.factors:
-            factors[h] = f
-        values = gtsam.Values(self._values)
         for k in upd.values.keys():
             if not values.exists(k):
                 values.insert(_single(upd.values, k))
-        self._key_time.update(upd.timestamps)
+        key_time = {**self._key_time, **upd.timestamps}
+        for with_new in (True, False):
+            factors = dict(self._handle_factor)
+            if with_new:
+                factors.update(dict(upd.factors))
+            try:
+                self._rebuild_from(factors, marginal, values, key_time)
+            except (RuntimeError, IndexError) as exc:
+                if not with_new:
+                    raise
+                warnings.warn(f"rebuild with the new factors failed ({exc}); dropping them")
+                continue
+            break
+        self._key_time = key_time
+        self._remember(upd)
+
+    def _rebuild_from(self, factors: dict[int, gtsam.NonlinearFactor], marginal: list[gtsam.NonlinearFactor],
+                      values: gtsam.Values, key_time: dict[int, float]) -> None:
         self._make()
+        live = set(key_time) if self.cfg.lag is not None else None
         graph = gtsam.NonlinearFactorGraph()
-        order = sorted(factors)
-        usable = []
-        for h in order:
-            f = factors[h]
-            if all(values.exists(k) for k in f.keys()):
-                graph.add(f)
-                usable.append(h)
-        self._handle_index.clear()
-        self._handle_factor = {h: factors[h] for h in usable}
+        usable = [h for h in sorted(factors)
+                  if all(values.exists(k) and (live is None or k in live) for k in factors[h].keys())]
+        for h in usable:
+            graph.add(factors[h])
+        for f in marginal:
+            graph.add(f)
+        used = {k for h in usable for k in factors[h].keys()} | {k for f in marginal for k in f.keys()}
         keep = gtsam.Values()
-        used = {k for h in usable for k in factors[h].keys()}
         for k in values.keys():
             if k in used:
                 keep.insert(_single(values, k))
         if self.cfg.lag is None:
             res = self._solver.update(graph, keep)
         else:
-            stamps = {k: t for k, t in self._key_time.items() if k in used}
-            self._solver.update(graph, keep, stamps)
+            self._solver.update(graph, keep, {k: key_time[k] for k in used if k in key_time})
             res = self._solver.getISAM2Result()
-        for h, idx in zip(usable, res.getNewFactorsIndices()):
-            self._handle_index[h] = int(idx)
-        self._remember(upd)
+        self._handle_factor = {h: factors[h] for h in usable}
+        self._handle_index = {h: int(i) for h, i in zip(usable, list(res.getNewFactorsIndices())[:len(usable)])}
+
+    def _prune(self) -> None:
+        """Forget factors that touch marginalised keys (bounded memory in fixed-lag mode)."""
+        live = self._key_time
+        dead = [h for h, f in self._handle_factor.items() if any(k not in live for k in f.keys())]
+        for h in dead:
+            self._handle_factor.pop(h, None)
+            self._handle_index.pop(h, None)
 
     def _estimate_keys(self, keys: list[int]) -> gtsam.Values:
         out = gtsam.Values()
@@ -213,11 +252,30 @@ class IncrementalBackend:
         """World-frame position covariance of state i (as cached when it was marginalised)."""
         if i in self._cache_cov:
             return self._cache_cov[i]
+        if self.cfg.lag is not None and X(i) not in self._key_time:
+            return None
         try:
             cov = self._solver.marginalCovariance(X(i))
-        except RuntimeError:
+        except (RuntimeError, IndexError):
             return None
         return position_covariance_world(self.estimate(i).nav.pose(), cov)
+
+    def finalize(self, iterations: int = 3) -> None:
+        """Extra relinearising iterations at the end (full iSAM2 only).
+
+        Each iSAM2 update is one Gauss-Newton step with lazy relinearisation;
+        forcing a few relinearised steps brings the final smoothed estimate to
+        the batch optimum. Fixed-lag estimates of marginalised states are final already.
+        """
+        if self.cfg.lag is not None:
+            return
+        for _ in range(iterations):
+            try:
+                self._solver.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, None, None, True)
+            except (RuntimeError, IndexError) as exc:
+                warnings.warn(f"final iSAM2 iterations failed ({exc}); keeping the incremental estimate")
+                self._rebuild(GraphUpdate())
+                return
 
     def final_estimates(self, indices: list[int]) -> dict[int, StateEstimate]:
         """Estimates of the given states at the end of the run."""

@@ -46,10 +46,8 @@ class EstimatorConfig:
         smoother: iSAM2 / fixed-lag / batch options.
         filter: EKF-compatible filter options.
         init: initialisation options.
-        baro_sigma: barometer white noise used when the flight gives none [m].
         baro_bias_rw: barometer-bias random walk [m/sqrt(s)].
         baro_bias_sigma: initial barometer-bias sigma [m].
-        robust_fixes: Huber kernel on absolute fixes.
         fixed_lag: window of the fixed-lag smoother [s].
         filter_lag: window of the filter (>= largest delay for CAPTURE) [s].
         final_covariance: compute position covariances of the final estimate.
@@ -62,10 +60,8 @@ class EstimatorConfig:
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     init: InitConfig = field(default_factory=InitConfig)
-    baro_sigma: float = 0.5
     baro_bias_rw: float = 0.05
     baro_bias_sigma: float = 3.0
-    robust_fixes: bool = True
     fixed_lag: float = 5.0
     filter_lag: float = 0.8
     final_covariance: bool = True

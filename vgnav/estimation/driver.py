@@ -256,6 +256,8 @@ class _Run:
             result = batch_optimize(graph, initial, self.cfg.smoother)
             covs = batch_position_covariances(graph, result, idx) if self.cfg.final_covariance else None
             return times, [read_state(result, i) for i in idx], covs
+        if hasattr(self.backend, "finalize"):
+            self.backend.finalize()
         final = self.backend.final_estimates(idx)
         keep = [k for k, i in enumerate(idx) if i in final]
         covs = None

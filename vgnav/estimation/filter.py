@@ -58,6 +58,7 @@ class MarginalizingFilter:
         self.keys: list[int] = []
         self.key_time: dict[int, float] = {}
         self.values = gtsam.Values()
+        self._dims: dict[int, int] = {}
         self.R = np.zeros((0, 0))
         self._cache: dict[int, StateEstimate] = {}
         self._cache_cov: dict[int, np.ndarray] = {}
@@ -72,14 +73,17 @@ class MarginalizingFilter:
         if not upd.factors and not upd.timestamps:
             return
         new_keys = [k for k in upd.values.keys() if k not in self.key_time]
-        lin = gtsam.Values(self.values)
-        for k in new_keys:
-            lin.insert(_one(upd.values, k))
+        lin = gtsam.Values(self.values)  # C++ copy: the state changes only once the solve succeeded
+        if new_keys:
+            lin.insert(upd.values)
         keys = self.keys + new_keys
+        dims = dict(self._dims)
+        for k in new_keys:
+            dims[k] = self.dim_of(k)
         offs, n = {}, 0
         for k in keys:
             offs[k] = n
-            n += self.dim_of(k)
+            n += dims[k]
         blocks_A, blocks_b = [], []
         if self.R.size:
             Rp = np.zeros((self.R.shape[0], n))
@@ -94,7 +98,7 @@ class MarginalizingFilter:
             row = np.zeros((A.shape[0], n))
             c = 0
             for k in lf.keys():
-                d = self.dim_of(k)
+                d = dims[k]
                 row[:, offs[k]:offs[k] + d] = A[:, c:c + d]
                 c += d
             blocks_A.append(row)
@@ -102,37 +106,35 @@ class MarginalizingFilter:
         A = np.vstack(blocks_A)
         b = np.concatenate(blocks_b)
         # Order: keys to marginalise first, kept keys after.
-        self.key_time.update(upd.timestamps)
-        newest = max(self.key_time.values())
-        marg = [k for k in keys if self.key_time[k] < newest - self.cfg.lag - 1e-9]
-        keep = [k for k in keys if k not in set(marg)]
-        perm = np.concatenate([np.arange(offs[k], offs[k] + self.dim_of(k)) for k in marg + keep]).astype(int)
+        key_time = {**self.key_time, **upd.timestamps}
+        newest = max(key_time.values())
+        marg = [k for k in keys if key_time[k] < newest - self.cfg.lag - 1e-9]
+        marg_set = set(marg)
+        keep = [k for k in keys if k not in marg_set]
+        perm = np.concatenate([np.arange(offs[k], offs[k] + dims[k]) for k in marg + keep]).astype(int)
         Ap = A[:, perm]
         if Ap.shape[0] < n:
             raise np.linalg.LinAlgError("under-determined filter update (missing prior?)")
-        Q, Rfull = np.linalg.qr(np.column_stack([Ap, b]), mode="reduced")
-        Rfull = Rfull[:n]
+        Rfull = np.linalg.qr(np.column_stack([Ap, b]), mode="r")[:n]
         Rtri, d = Rfull[:, :n], Rfull[:, n]
         delta_p = solve_triangular(Rtri, d, check_finite=False)
+        if not np.all(np.isfinite(delta_p)):
+            raise np.linalg.LinAlgError("singular filter update (unobservable new state?)")
         delta = np.empty(n)
         delta[perm] = delta_p
         vv = gtsam.VectorValues()
         for k in keys:
-            vv.insert(k, delta[offs[k]:offs[k] + self.dim_of(k)])
+            vv.insert(k, delta[offs[k]:offs[k] + dims[k]])
         post = lin.retract(vv)
-        nm = sum(self.dim_of(k) for k in marg)
-        self.R = Rtri[nm:, nm:].copy()
+        nm = sum(dims[k] for k in marg)
         poffs, c = {}, 0
         for k in marg + keep:
             poffs[k] = c
-            c += self.dim_of(k)
+            c += dims[k]
         for k in marg:
             sym = gtsam.Symbol(k)
             if self.dim_of is key_dim and chr(sym.chr()) == "x":
-                try:
-                    self._cache[sym.index()] = read_state(post, sym.index())
-                except RuntimeError:
-                    pass
+                self._cache[sym.index()] = read_state(post, sym.index())
                 if self.keep_marginal_covariances:
                     o = poffs[k]
                     E = np.zeros((n, 6))
@@ -140,11 +142,13 @@ class MarginalizingFilter:
                     Y = solve_triangular(Rtri, E, trans="T", check_finite=False)  # R^-T E
                     cov = Y.T @ Y
                     self._cache_cov[sym.index()] = position_covariance_world(post.atPose3(k), cov)
-            del self.key_time[k]
-        self.values = gtsam.Values()
-        for k in keep:
-            self.values.insert(_one(post, k))
-        self.keys = keep
+        for k in marg:
+            del key_time[k]
+            del dims[k]
+            post.erase(k)
+        # Commit.
+        self.R = Rtri[nm:, nm:].copy()
+        self.key_time, self._dims, self.values, self.keys = key_time, dims, post, keep
         self.updates += 1
 
     def covariance(self, keys: list[int]) -> np.ndarray:
@@ -156,8 +160,8 @@ class MarginalizingFilter:
         offs, n = {}, 0
         for k in self.keys:
             offs[k] = n
-            n += self.dim_of(k)
-        idx = np.concatenate([np.arange(offs[k], offs[k] + self.dim_of(k)) for k in keys])
+            n += self._dims[k]
+        idx = np.concatenate([np.arange(offs[k], offs[k] + self._dims[k]) for k in keys])
         E = np.zeros((n, idx.size))
         E[idx, np.arange(idx.size)] = 1.0
         Y = solve_triangular(self.R, E, trans="T", check_finite=False)

@@ -39,6 +39,19 @@ def _cov(c: np.ndarray, n: int, name: str) -> np.ndarray:
     return m
 
 
+def _rigid(T: np.ndarray, name: str) -> np.ndarray:
+    m = np.asarray(T, dtype=float)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise ValueError(f"{name} must be a finite 4x4 matrix")
+    R = m[:3, :3]
+    if (not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0
+            or not np.allclose(m[3], [0, 0, 0, 1])):
+        raise ValueError(f"{name} must be a rigid transform (orthonormal R, det +1, last row 0 0 0 1)")
+    m = m.copy()
+    m.setflags(write=False)
+    return m
+
+
 def _check_time(t: float, arrival: float | None) -> None:
     if not np.isfinite(t):
         raise ValueError("measurement time must be finite")
@@ -61,6 +74,7 @@ class ImuSample:
     accel: np.ndarray
 
     def __post_init__(self) -> None:
+        _check_time(self.t, None)
         object.__setattr__(self, "gyro", _vec(self.gyro, 3, "gyro"))
         object.__setattr__(self, "accel", _vec(self.accel, 3, "accel"))
 
@@ -132,10 +146,7 @@ class LandmarkPoseFix:
 
     def __post_init__(self) -> None:
         _check_time(self.t, self.arrival)
-        T = np.asarray(self.world_T_body, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ValueError("world_T_body must be a finite 4x4 matrix")
-        object.__setattr__(self, "world_T_body", T.copy())
+        object.__setattr__(self, "world_T_body", _rigid(self.world_T_body, "world_T_body"))
         object.__setattr__(self, "cov", _cov(self.cov, 6, "cov"))
 
 
@@ -164,10 +175,7 @@ class RelativePose:
         _check_time(self.t_to, self.arrival)
         if not self.t_from < self.t_to:
             raise ValueError("RelativePose needs t_from < t_to")
-        T = np.asarray(self.from_T_to, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ValueError("from_T_to must be a finite 4x4 matrix")
-        object.__setattr__(self, "from_T_to", T.copy())
+        object.__setattr__(self, "from_T_to", _rigid(self.from_T_to, "from_T_to"))
         object.__setattr__(self, "cov", _cov(self.cov, 6, "cov"))
 
 
