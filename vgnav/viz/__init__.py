@@ -1,0 +1,1 @@
+"""Viewers: Rerun logging of estimator comparisons."""
