@@ -30,12 +30,15 @@ class SmootherConfig:
         relinearize_threshold: iSAM2 relinearisation threshold (tangent units).
         relinearize_skip: iSAM2 relinearisation period in updates.
         lm_max_iterations: batch Levenberg-Marquardt iterations.
+        cache_covariances: fixed-lag: store each state's position covariance as it
+            leaves the window (one marginalCovariance per state, ~1 ms).
     """
 
     lag: float | None = None
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 10
     lm_max_iterations: int = 50
+    cache_covariances: bool = True
 
 
 def isam2_params(cfg: SmootherConfig) -> gtsam.ISAM2Params:
@@ -110,9 +113,10 @@ class IncrementalBackend:
                 i = sym.index()
                 keys = [X(i), V(i), B(i)] + ([Z(i)] if Z(i) in self._key_time else [])
                 self._cache[i] = read_state(self._estimate_keys(keys), i)
-                cov = self.position_covariance(i)
-                if cov is not None:
-                    self._cache_cov[i] = cov
+                if self.cfg.cache_covariances:
+                    cov = self.position_covariance(i)
+                    if cov is not None:
+                        self._cache_cov[i] = cov
         graph = gtsam.NonlinearFactorGraph()
         for _, f in upd.factors:
             graph.add(f)
@@ -144,15 +148,12 @@ class IncrementalBackend:
         self._remember(upd)
 
     def _remember(self, upd: GraphUpdate) -> None:
-        keys = list(upd.timestamps.keys())
-        if not keys:
-            return
-        est = self._estimate_keys(keys)
-        for k in keys:
-            if self._values.exists(k):
-                self._values.erase(k)
-        self._values.insert(est)
-        if self.cfg.lag is not None:
+        """Keep initial values of new keys: the fallback start of a rebuild if even the
+        old solver's estimate cannot be read (normally ``calculateEstimate`` is used)."""
+        for k in upd.timestamps:
+            if upd.values.exists(k) and not self._values.exists(k):
+                self._values.insert(_single(upd.values, k))
+        if self.cfg.lag is not None and self._updates_since_prune == 0:
             for k in list(self._values.keys()):
                 if k not in self._key_time:
                     self._values.erase(k)
@@ -278,13 +279,14 @@ class IncrementalBackend:
                 return
 
     def final_estimates(self, indices: list[int]) -> dict[int, StateEstimate]:
-        """Estimates of the given states at the end of the run."""
+        """Estimates of the given states at the end of the run (one full back-substitution)."""
+        current = self._solver.calculateEstimate()
         out = {}
         for i in indices:
-            try:
-                out[i] = self.estimate(i)
-            except (KeyError, RuntimeError):
-                pass
+            if current.exists(X(i)):
+                out[i] = read_state(current, i)
+            elif i in self._cache:
+                out[i] = self._cache[i]
         return out
 
     def factors_and_values(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:

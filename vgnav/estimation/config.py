@@ -51,6 +51,7 @@ class EstimatorConfig:
         fixed_lag: window of the fixed-lag smoother [s].
         filter_lag: window of the filter (>= largest delay for CAPTURE) [s].
         final_covariance: compute position covariances of the final estimate.
+        online_covariance: record the newest state's position covariance online.
     """
 
     mode: EstimatorMode = EstimatorMode.FIXED_LAG
@@ -65,3 +66,4 @@ class EstimatorConfig:
     fixed_lag: float = 5.0
     filter_lag: float = 0.8
     final_covariance: bool = True
+    online_covariance: bool = True

@@ -113,14 +113,14 @@ class _Run:
         if mode is EstimatorMode.FILTER:
             lag = cfg.filter_lag
             tl = replace(tl, split=False, horizon=min(tl.horizon, max(lag - 0.05, 0.0)), baro_bias_rw=bias_rw)
-            self.backend = MarginalizingFilter(FilterConfig(lag=lag))
+            self.backend = MarginalizingFilter(FilterConfig(lag=lag, keep_marginal_covariances=cfg.final_covariance))
         else:
             lag = None if mode is EstimatorMode.ISAM2 else cfg.fixed_lag
             horizon = tl.horizon if lag is None else min(tl.horizon, lag - 0.5)
             if horizon <= 0:
                 raise ValueError("fixed lag must exceed 0.5 s plus the largest measurement delay")
             tl = replace(tl, split=True, horizon=horizon, baro_bias_rw=bias_rw)
-            self.backend = IncrementalBackend(replace(cfg.smoother, lag=lag))
+            self.backend = IncrementalBackend(replace(cfg.smoother, lag=lag, cache_covariances=cfg.final_covariance))
         self.timeline = StateTimeline(tl, cfg.imu)
         self.batch_factors: dict[int, gtsam.NonlinearFactor] | None = {} if mode is EstimatorMode.BATCH else None
         self.stats = RunStats()
@@ -168,7 +168,7 @@ class _Run:
         self.flush()
         self.online_t.append(self.timeline.state_time[newest])
         self.online_est.append(self.estimate(newest))
-        self.online_cov.append(self.backend.position_covariance(newest))
+        self.online_cov.append(self.backend.position_covariance(newest) if self.cfg.online_covariance else None)
 
     # -- measurements -------------------------------------------------------
     def attach(self, m) -> bool:

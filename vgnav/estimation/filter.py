@@ -39,9 +39,12 @@ class FilterConfig:
         lag: states younger than newest - lag stay in the joint Gaussian [s]
             (must exceed the largest measurement delay to apply delayed
             measurements at capture time; 0 = plain EKF).
+        keep_marginal_covariances: store each state's position covariance as it
+            leaves the window (for the final trajectory's covariances).
     """
 
     lag: float = 0.0
+    keep_marginal_covariances: bool = True
 
 
 class MarginalizingFilter:
@@ -62,7 +65,6 @@ class MarginalizingFilter:
         self.R = np.zeros((0, 0))
         self._cache: dict[int, StateEstimate] = {}
         self._cache_cov: dict[int, np.ndarray] = {}
-        self.keep_marginal_covariances = True
         self.updates = 0
 
     # -- core ---------------------------------------------------------------
@@ -135,7 +137,7 @@ class MarginalizingFilter:
             sym = gtsam.Symbol(k)
             if self.dim_of is key_dim and chr(sym.chr()) == "x":
                 self._cache[sym.index()] = read_state(post, sym.index())
-                if self.keep_marginal_covariances:
+                if self.cfg.keep_marginal_covariances:
                     o = poffs[k]
                     E = np.zeros((n, 6))
                     E[o:o + 6] = np.eye(6)
