@@ -67,12 +67,39 @@ def test_online_is_causal_and_worse_than_smoothed(run_out):
     assert m["isam2"]["online"]["position_error_m"]["rmse"] > m["batch"]["final"]["position_error_m"]["rmse"]
 
 
-def test_rerun_recording_holds_what_was_logged(run_out):
+def _scalars(rrd, entity):
+    """(time [s], values) of a time-indexed Scalars entity read back from the .rrd."""
+    import pyarrow as pa
+
+    t, y = [], []
+    for c in RrdReader(rrd).stream().filter(content=entity).to_chunks():
+        if c.is_static:
+            continue
+        rb = c.to_record_batch()
+        t += rb.column("time").cast(pa.int64()).to_pylist()
+        y += [v[0] for v in rb.column("Scalars:scalars").to_pylist()]
+    order = np.argsort(t)
+    return np.asarray(t, float)[order] * 1e-9, np.asarray(y)[order]
+
+
+def test_rerun_recording_holds_what_was_logged(run_out, flight_dir):
     store = RrdReader(run_out / "cmp.rrd").store()
     summary = str(store.summary())
     for entity in ("/world/groundtruth/position", "/world/batch/final", "/world/isam2/online",
                    "/world/filter/covariance", "/errors/isam2/online", "/bounds/isam2/east/plus3sigma"):
         assert entity in summary, entity
+    # The logged error series equals the error recomputed from the written files.
+    gt = load_trajectory(flight_dir)
+    est = read_tum(run_out / "res" / "isam2_online.tum")
+    inside = (est.t >= gt.t[0]) & (est.t <= gt.t[-1])
+    want = np.linalg.norm(est.p[inside] - gt.interpolate(est.t[inside]).p, axis=1)
+    t, got = _scalars(run_out / "cmp.rrd", "/errors/isam2/online")
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    # +3 sigma bounds are positive and equal 3 * sqrt of the written east variance.
+    tc, cov = read_cov_csv(run_out / "res" / "isam2_online_cov.csv")
+    _, plus = _scalars(run_out / "cmp.rrd", "/bounds/isam2/east/plus3sigma")
+    np.testing.assert_allclose(plus, 3 * np.sqrt(cov[inside, 0, 0]), rtol=1e-6)
 
 
 def test_bad_flight_is_a_one_line_error(tmp_path, capsys):
