@@ -131,10 +131,7 @@ def _nees(traj: Trajectory | None, gt: Trajectory | None) -> float | None:
 
 
 def _summary(rep: EvalReport | None) -> dict | None:
-    if rep is None:
-        return None
-    d = rep.to_dict()
-    return d
+    return None if rep is None else rep.to_dict()
 
 
 def metrics_dict(outcomes: dict[EstimatorMode, ModeOutcome]) -> dict:
@@ -176,6 +173,8 @@ def comparison_table(outcomes: dict[EstimatorMode, ModeOutcome], gt: Trajectory 
             f"{f(orp.raw.rmse if orp else None, 11)} {f(orp.raw.max if orp else None, 10)} {f(succ, 6, 1)}% "
             f"{f(nees, 6)} {st.states:>6} {f(float(np.median(st.update_times)) * 1e3 if st.update_times else None, 6)} "
             f"{f(st.wall_time, 6, 1)}")
+    lines.append("RMSE = SatLoc's MLE [m]; success = share of path length with error < 25 m and NEES = mean "
+                 "position NEES (3 dof, ideal 3), both of the online estimate where a mode has one")
     return "\n".join(lines)
 
 

@@ -295,14 +295,14 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
         nonlocal fed
         k = int(np.searchsorted(imu_t, t_end, side="right"))
         while fed < k:
-            # Feed in blocks of at most one keyframe so online records are exact.
-            step = int(max(1, min(k - fed, 40)))
-            if started:
-                nxt = tl.next_keyframe
-                if nxt is not None and run.timeline.times:
-                    run.record_online()
-            tl.add_imu(imu_t[fed:fed + step], gyro[fed:fed + step], accel[fed:fed + step])
-            fed += step
+            # Feed up to the first sample at/after the next keyframe, so that each
+            # state is recorded online before the next one exists.
+            end = k
+            if started and tl.next_keyframe is not None:
+                end = min(k, max(int(np.searchsorted(imu_t, tl.next_keyframe, side="left")) + 1, fed + 1))
+                run.record_online()
+            tl.add_imu(imu_t[fed:end], gyro[fed:end], accel[fed:end])
+            fed = end
             if started:
                 run.apply(tl.advance(run.estimate))
                 _retry_pending()
@@ -336,9 +336,9 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
                 continue
             t0, prior = init
             prior = replace(prior, sigma_baro_bias=cfg.baro_bias_sigma)
-            # Keep IMU from t0 on only (the timeline starts there).
+            # The timeline starts at t0: keep the IMU from the sample covering t0 on.
             k0 = max(int(np.searchsorted(imu_t, t0, side="right")) - 1, 0)
-            tl._imu_t, tl._imu_g, tl._imu_a = imu_t[k0:fed].copy(), gyro[k0:fed].copy(), accel[k0:fed].copy()
+            tl.reset_imu(imu_t[k0:fed], gyro[k0:fed], accel[k0:fed])
             run.apply(tl.start(t0, prior))
             run.stats.t_init = t0
             started = True

@@ -118,6 +118,12 @@ class StateTimeline:
         """Time of the newest IMU sample [s] (-inf before any)."""
         return float(self._imu_t[-1]) if self._imu_t.size else -np.inf
 
+    def reset_imu(self, t: np.ndarray, gyro: np.ndarray, accel: np.ndarray) -> None:
+        """Replace the IMU buffer (before :meth:`start`)."""
+        self._imu_t = np.asarray(t, float).reshape(-1).copy()
+        self._imu_g = np.asarray(gyro, float).reshape(-1, 3).copy()
+        self._imu_a = np.asarray(accel, float).reshape(-1, 3).copy()
+
     def add_imu(self, t: np.ndarray, gyro: np.ndarray, accel: np.ndarray) -> None:
         """Append IMU samples (times strictly after the buffered ones)."""
         t = np.asarray(t, float).reshape(-1)
