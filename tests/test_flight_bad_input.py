@@ -232,24 +232,25 @@ def _key_block(lines: list[str], key: str) -> tuple[int, int]:
     return start, end
 
 
+def _expect_missing_key(root: Path, rel: str, key: str) -> None:
+    """Delete top-level ``key`` (and its block) from YAML file ``rel``; expect it named."""
+    path = root / rel
+    lines = path.read_text().splitlines()
+    start, end = _key_block(lines, key)
+    path.write_text("\n".join(lines[:start] + lines[end:]) + "\n")
+    expect(root, rel, None, key, f"missing required key '{key}'")
+
+
 @pytest.mark.parametrize("key", ["T_BS", "rate_hz", "gyroscope_noise_density",
                                  "gyroscope_random_walk", "accelerometer_noise_density",
                                  "accelerometer_random_walk"])
 def test_imu_yaml_missing_key(flight_dir, key):
-    path = flight_dir / IMU_YAML
-    lines = path.read_text().splitlines()
-    start, end = _key_block(lines, key)
-    path.write_text("\n".join(lines[:start] + lines[end:]) + "\n")
-    expect(flight_dir, IMU_YAML, None, key, f"missing required key '{key}'")
+    _expect_missing_key(flight_dir, IMU_YAML, key)
 
 
 @pytest.mark.parametrize("key", ["resolution", "intrinsics", "distortion_coefficients"])
 def test_camera_yaml_missing_key(flight_dir, key):
-    path = flight_dir / CAM_YAML
-    lines = path.read_text().splitlines()
-    start, end = _key_block(lines, key)
-    path.write_text("\n".join(lines[:start] + lines[end:]) + "\n")
-    expect(flight_dir, CAM_YAML, None, key, f"missing required key '{key}'")
+    _expect_missing_key(flight_dir, CAM_YAML, key)
 
 
 @pytest.mark.parametrize("rel,key,value,words", [

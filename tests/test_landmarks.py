@@ -11,8 +11,10 @@ import pytest
 
 import vgnav.landmarks as lm
 from vgnav.errors import FormatError
-from vgnav.flight import Landmarks
+from vgnav.flight import Flight, ImuData, Landmarks
 from vgnav.geo import LocalFrame, utm_crs_for
+from vgnav.io.flight_reader import read_flight
+from vgnav.io.flight_writer import write_flight
 
 DATA_CSV = Path(__file__).resolve().parents[1] / "data" / "afrc_helipad.csv"
 
@@ -150,6 +152,7 @@ def test_write_read_round_trip(tmp_path, table):
     assert back.names == marks.names
     np.testing.assert_array_equal(back.lla, marks.lla)  # exact: full precision on disk
     assert [p.name for p in tmp_path.iterdir()] == ["landmarks.csv"]  # no temp files left
+    assert path.stat().st_mode & 0o777 == 0o644  # an ordinary file, not mkstemp's 0600
 
     afrc = lm.afrc_landmarks(table)
     lm.write_landmarks_csv(path, afrc)
@@ -184,6 +187,46 @@ def test_read_ignores_blank_lines_and_column_order(tmp_path):
     np.testing.assert_array_equal(marks.lla, [[1.5, 2.5, 3.5], [-4.0, 5.0, 6.0]])
 
 
+def test_read_header_only_and_loose_header_names(tmp_path):
+    """A header without rows is zero landmarks; header names match like every flight CSV."""
+    path = tmp_path / "landmarks.csv"
+    path.write_text("name,lat,lon,alt\n", encoding="utf-8")
+    empty = lm.read_landmarks_csv(path)
+    assert empty.names == () and empty.lla.shape == (0, 3)
+    path.write_text("# Name, LAT [deg], lon [deg], alt [m]\r\n x , 1.0 , 2.0 , 3.0 \r\n",
+                    encoding="utf-8")
+    marks = lm.read_landmarks_csv(path)
+    assert marks.names == ("x",)
+    np.testing.assert_array_equal(marks.lla, [[1.0, 2.0, 3.0]])
+
+
+def test_names_needing_quotes_round_trip_through_a_flight_too(tmp_path):
+    """Commas, quotes and a leading '#' (else a comment line) are quoted on disk."""
+    marks = Landmarks(names=("#1", "a, b", 'say "hi"', "plain"),
+                      lla=np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0],
+                                    [-1.0, -2.0, -3.0]]))
+    path = tmp_path / "landmarks.csv"
+    lm.write_landmarks_csv(path, marks)
+    rows = path.read_text(encoding="utf-8").splitlines()
+    assert rows[1:] == ['"#1",1.0,2.0,3.0', '"a, b",4.0,5.0,6.0', '"say ""hi""",7.0,8.0,9.0',
+                        "plain,-1.0,-2.0,-3.0"]
+    back = lm.read_landmarks_csv(path)
+    assert back.names == marks.names
+    np.testing.assert_array_equal(back.lla, marks.lla)
+    # write_flight writes landmarks.csv with the same writer
+    imu = ImuData(np.arange(3, dtype=np.int64), np.zeros((3, 3)), np.zeros((3, 3)), 1e9)
+    out = write_flight(Flight("q", imu, landmarks=marks), tmp_path / "flt")
+    assert (out / "landmarks.csv").read_text(encoding="utf-8") == path.read_text(encoding="utf-8")
+    assert read_flight(out).landmarks.names == marks.names
+
+
+def test_write_error_names_landmark_and_field(tmp_path):
+    bad = Landmarks(names=("a", "b"), lla=np.array([[1.0, 2.0, 3.0], [1.0, 200.0, 3.0]]))
+    with pytest.raises(ValueError, match=r"landmark at index 1, field 'lon': .*\[-180, 180\]"):
+        lm.write_landmarks_csv(tmp_path / "landmarks.csv", bad)
+    assert list(tmp_path.iterdir()) == []
+
+
 def _expect_format_error(path: Path, line: int | None, field: str | None, match: str):
     with pytest.raises(FormatError, match=match) as info:
         lm.read_landmarks_csv(path)
@@ -207,8 +250,12 @@ def _expect_format_error(path: Path, line: int | None, field: str | None, match:
     ("name,lat,lon,alt\na,1,2,\n", 2, "alt", "expected a number"),
     ("name,lat,lon,alt\na,1,2,3\n,1,2,3\n", 3, "name", "empty"),
     ("name,lat,lon,alt\na,1,2,3\n\na,4,5,6\n", 4, "name", "duplicate"),
-    ("name,lat,lon,alt\na,1,2\n", 2, None, "expected 4 fields"),
+    ("name,lat,lon,alt\na,1,2\n", 2, "alt", "expected 4 columns"),
     ("name,lat,lon,alt,height\na,1,2,3,4\n", 1, "height", "unexpected column"),
+    ("name,lat,lon,alt,lat\na,1,2,3,4\n", 1, "lat", "appears twice"),
+    ("name,lat,lon,alt\na,1_0,2,3\n", 2, "lat", "expected a number"),
+    ("name,lat,lon,alt\n\"a,1,2,3\n", 2, None, "malformed quoted field"),
+    ("name,lat,lon,alt\n\"a\"b,1,2,3\n", 2, None, "malformed quoted field"),
     ("", None, None, "empty file"),
 ])
 def test_read_bad_input(tmp_path, content, line, field, match):

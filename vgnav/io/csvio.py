@@ -9,6 +9,9 @@ cosmetics:
   (``#timestamp [ns]`` matches ``timestamp``, ``q_RS_w []`` matches ``q_RS_w``);
 * values may have spaces around them, lines may end in CRLF, blank lines are
   skipped;
+* in files with text columns a field may be double-quoted (RFC 4180: ``"a, b"``,
+  ``""`` for a quote inside), so text can hold commas and quotes;
+* a table may accept its columns in any order (``any_order``, for ``landmarks.csv``);
 * every data row must have exactly the header's number of columns, stamps are
   integer nanoseconds fitting int64, values are finite floats.
 
@@ -18,6 +21,7 @@ line and the column.
 
 from __future__ import annotations
 
+import csv
 import enum
 import math
 import re
@@ -92,6 +96,10 @@ class Table:
         """The float column ``name`` (canonical name) as (N,) float64."""
         return self.values[:, self._index(name, Kind.FLOAT)]
 
+    def strings(self, name: str) -> tuple[str, ...]:
+        """The text column ``name`` (canonical name), N strings."""
+        return self.text[self._index(name, Kind.TEXT)]
+
     def _index(self, name: str, kind: Kind) -> int:
         same = [c for c in self.columns if c.kind is kind]
         for i, c in enumerate(same):
@@ -139,13 +147,11 @@ def _looks_numeric(field: str) -> bool:
     return bool(_FLOAT_RE.match(field.strip()))
 
 
-def _check_header(path: Path, lines: list[tuple[int, str]], columns: Sequence[Column]) -> int:
-    """Validate the header; returns the index in ``lines`` of the first data row."""
+def _check_header(path: Path, line: tuple[int, str], columns: Sequence[Column],
+                  any_order: bool) -> tuple[int, ...]:
+    """Validate the header line; returns, for each of ``columns``, its index in a data row."""
     expected = ",".join(c.name for c in columns)
-    if not lines:
-        raise FormatError(path, f"empty file: expected a header line '{expected}' "
-                                "followed by at least one data row")
-    lineno, text = lines[0]
+    lineno, text = line
     fields = _split(text)
     names = [normalize_name(f) for f in fields]
     want = [normalize_name(c.name) for c in columns]
@@ -153,6 +159,21 @@ def _check_header(path: Path, lines: list[tuple[int, str]], columns: Sequence[Co
         if _looks_numeric(fields[0]):
             raise FormatError(path, f"missing header line: expected '{expected}' "
                                     f"before the data, got '{_short(text)}'", line=lineno)
+    if any_order:
+        missing = [c.name for c, w in zip(columns, want) if w not in names]
+        if missing:
+            raise FormatError(path, f"missing column(s) {', '.join(missing)}; expected header "
+                                    f"'{expected}' (any order), got '{_short(text)}'",
+                              line=lineno, field=missing[0])
+        extra = [f for f, n in zip(fields, names) if n not in want]
+        if extra:
+            raise FormatError(path, f"unexpected column(s) {', '.join(extra)}; expected header "
+                                    f"'{expected}' (any order)", line=lineno, field=extra[0])
+        twice = [f for i, (f, n) in enumerate(zip(fields, names)) if n in names[:i]]
+        if twice:
+            raise FormatError(path, f"column '{_short(twice[0], 40)}' appears twice in the "
+                                    f"header '{_short(text)}'", line=lineno, field=twice[0])
+        return tuple(names.index(w) for w in want)
     if len(fields) != len(columns):
         raise FormatError(path, f"header has {len(fields)} columns, expected {len(columns)}: "
                                 f"'{expected}'", line=lineno)
@@ -160,7 +181,30 @@ def _check_header(path: Path, lines: list[tuple[int, str]], columns: Sequence[Co
         if norm != exp:
             raise FormatError(path, f"header column '{_short(got, 40)}' should be '{col.name}' "
                                     f"(full header: '{expected}')", line=lineno, field=col.name)
-    return 1
+    return tuple(range(len(columns)))
+
+
+def _split_quoted(path: Path, line: int, text: str) -> list[str]:
+    """Split a data line holding double quotes (RFC 4180 quoting, on one line)."""
+    try:
+        fields = next(csv.reader([text], skipinitialspace=True, strict=True))
+    except csv.Error as exc:
+        raise FormatError(path, f"malformed quoted field ({exc}): quote a whole field as "
+                                '"...", writing "" for a quote inside it', line=line) from None
+    return [f.strip() for f in fields]
+
+
+def _check_count(path: Path, line: int, got: int, file_columns: Sequence[Column]) -> None:
+    """Raise FormatError if a data row has ``got`` fields instead of one per column."""
+    ncol = len(file_columns)
+    if got == ncol:
+        return
+    names = ",".join(c.name for c in file_columns)
+    if got < ncol:
+        raise FormatError(path, f"expected {ncol} columns ({names}), got {got}: "
+                                f"'{file_columns[got].name}' and later are missing",
+                          line=line, field=file_columns[got].name)
+    raise FormatError(path, f"expected {ncol} columns ({names}), got {got}", line=line)
 
 
 def _parse_stamp(path: Path, s: str, line: int, col: Column) -> int:
@@ -181,7 +225,8 @@ def _parse_stamp(path: Path, s: str, line: int, col: Column) -> int:
 def _parse_float(path: Path, s: str, line: int, col: Column) -> float:
     s = s.strip()
     if not _FLOAT_RE.match(s):
-        raise FormatError(path, f"'{_short(s, 30)}' is not a number", line=line, field=col.name)
+        raise FormatError(path, f"'{_short(s, 30)}' is not a number (expected a number such as "
+                                "12.5 or -3e-4)", line=line, field=col.name)
     v = float(s)
     if not math.isfinite(v):
         raise FormatError(path, f"value '{s}' is not finite", line=line, field=col.name)
@@ -214,39 +259,38 @@ def _parse_slow(path: Path, rows: list[tuple[int, list[str]]], columns: Sequence
 
 
 def read_table(path: str | Path, columns: Sequence[Column], *,
-               order: StampOrder = StampOrder.STRICT, allow_empty: bool = False) -> Table:
+               order: StampOrder = StampOrder.STRICT, allow_empty: bool = False,
+               any_order: bool = False) -> Table:
     """Read a CSV file with a header line and the given columns.
 
     Args:
         path: the CSV file.
-        columns: expected columns in file order.
+        columns: expected columns in file order (with ``any_order``: in the order wanted).
         order: rule for the first STAMP column (if any).
         allow_empty: accept a header with no data rows (otherwise an error).
+        any_order: accept the header's columns in any order (each exactly once); the
+            returned table holds them in ``columns`` order.
 
     Returns:
         The parsed :class:`Table`.
 
     Raises:
         FormatError: missing/wrong header, empty file, wrong column count,
-            non-numeric or non-finite value, non-integer stamp, stamps out of order.
+            non-numeric or non-finite value, non-integer stamp, stamps out of order,
+            malformed quoted field.
     """
     path = Path(path)
     columns = tuple(columns)
     lines = read_lines(path)
-    first = _check_header(path, lines, columns)
-    body = [(n, s) for n, s in lines[first:] if not s.lstrip().startswith("#")]
+    if not lines:
+        rows_wanted = "" if allow_empty else " followed by at least one data row"
+        raise FormatError(path, "empty file: expected a header line "
+                                f"'{','.join(c.name for c in columns)}'{rows_wanted}")
+    where = _check_header(path, lines[0], columns, any_order)
+    file_columns = [columns[where.index(i)] for i in range(len(columns))]
+    body = [(n, s) for n, s in lines[1:] if not s.lstrip().startswith("#")]
     if not body and not allow_empty:
         raise FormatError(path, "no data rows after the header (expected at least one)")
-    ncol = len(columns)
-    for n, s in body:
-        if s.count(",") != ncol - 1:
-            got = s.count(",") + 1
-            names = ",".join(c.name for c in columns)
-            if got < ncol:
-                raise FormatError(path, f"expected {ncol} columns ({names}), got {got}: "
-                                        f"'{columns[got].name}' and later are missing",
-                                  line=n, field=columns[got].name)
-            raise FormatError(path, f"expected {ncol} columns ({names}), got {got}", line=n)
     kinds = [c.kind for c in columns]
     s_idx = [i for i, k in enumerate(kinds) if k is Kind.STAMP]
     v_idx = [i for i, k in enumerate(kinds) if k is Kind.FLOAT]
@@ -254,10 +298,22 @@ def read_table(path: str | Path, columns: Sequence[Column], *,
     lines_arr = np.array([n for n, _ in body], dtype=np.int64)
     stamps = values = None
     text: tuple[tuple[str, ...], ...] = ()
-    if not t_idx and body:
-        stamps, values = _parse_fast([s for _, s in body], s_idx, v_idx)
+    rows: list[tuple[int, list[str]]] | None = None
+    if t_idx:  # text may be quoted: split every row
+        rows = [(n, _split_quoted(path, n, s) if '"' in s else _split(s)) for n, s in body]
+        for n, fields in rows:
+            _check_count(path, n, len(fields), file_columns)
+    else:
+        for n, s in body:
+            if s.count(",") != len(columns) - 1:
+                _check_count(path, n, s.count(",") + 1, file_columns)
+        if body:
+            stamps, values = _parse_fast([s for _, s in body], [where[i] for i in s_idx],
+                                         [where[i] for i in v_idx])
     if stamps is None or values is None:
-        rows = [(n, _split(s)) for n, s in body]
+        if rows is None:
+            rows = [(n, _split(s)) for n, s in body]
+        rows = [(n, [fields[i] for i in where]) for n, fields in rows]
         sl, vl, tl = _parse_slow(path, rows, columns)
         stamps = np.array(sl, dtype=np.int64).reshape(len(body), len(s_idx))
         values = np.array(vl, dtype=np.float64).reshape(len(body), len(v_idx))
@@ -341,9 +397,40 @@ def check_range(table: Table, name: str, lo: float, hi: float) -> None:
                           line=int(table.lines[i]), field=name)
 
 
+def check_unique(table: Table, name: str, what: str) -> None:
+    """Raise FormatError at the first row whose text in column ``name`` repeats an earlier one.
+
+    Args:
+        table: the parsed table.
+        name: a TEXT column.
+        what: what the column holds, for the message (``"landmark name"``).
+    """
+    seen: dict[str, int] = {}
+    for value, line in zip(table.strings(name), table.lines.tolist()):
+        if value in seen:
+            raise FormatError(table.path, f"duplicate {what} '{value}' (first on line "
+                                          f"{seen[value]}); {what}s must be unique",
+                              line=line, field=name)
+        seen[value] = line
+
+
 def format_float(x: float) -> str:
     """Shortest text that reads back to exactly ``x`` (Python repr)."""
     return repr(float(x))
+
+
+def quote_text(text: str) -> str:
+    """``text`` as a CSV field that :func:`read_table` reads back unchanged.
+
+    Text holding a comma or a double quote, or starting with ``#`` (which would
+    make a first field look like a comment line), is double-quoted with inner
+    quotes doubled (RFC 4180); other text is returned as it is. Line breaks and
+    surrounding spaces cannot be written (the reader strips spaces); the caller
+    rejects them.
+    """
+    if "," in text or '"' in text or text.startswith("#"):
+        return '"' + text.replace('"', '""') + '"'
+    return text
 
 
 def write_table(path: str | Path, header: str,
@@ -354,8 +441,9 @@ def write_table(path: str | Path, header: str,
         path: output file (overwritten).
         header: the full header line without newline (e.g. ``#timestamp [ns],altitude [m]``).
         columns: ``(kind, data)`` in file order; STAMP data is written as integers, FLOAT
-            data with :func:`format_float` (exact round trip), TEXT verbatim (the caller
-            makes sure it holds no comma or newline).
+            data with :func:`format_float` (exact round trip), TEXT through
+            :func:`quote_text` (the caller makes sure it holds no line break and no
+            surrounding spaces).
     """
     fmt = ",".join({Kind.STAMP: "%d", Kind.FLOAT: "%r", Kind.TEXT: "%s"}[k] for k, _ in columns)
     data = []
@@ -365,7 +453,7 @@ def write_table(path: str | Path, header: str,
         elif kind is Kind.FLOAT:
             data.append(np.asarray(col, dtype=np.float64).tolist())
         else:
-            data.append([str(x) for x in col])
+            data.append([quote_text(str(x)) for x in col])
     with open(path, "w", encoding="utf-8", newline="\n") as fh:
         fh.write(header + "\n")
         rows = [fmt % r for r in zip(*data)]

@@ -27,7 +27,7 @@ from vgnav.errors import FormatError, VgnavError
 from vgnav.flight import (BaroData, CameraData, CameraInfo, FixData, Flight, GroundTruth, ImuData,
                           Landmarks)
 from vgnav.io.csvio import (Column, Kind, StampOrder, Table, check_not_before, check_positive,
-                            check_range, read_table)
+                            check_range, check_unique, read_table)
 from vgnav.io.sensor_yaml import (read_baro_yaml, read_camera_yaml, read_flight_yaml,
                                   read_imu_yaml)
 
@@ -71,8 +71,8 @@ QUAT_NORM_TOL = 1e-3
 
 
 def _table(path: str | Path, columns: tuple[Column, ...], order: StampOrder = StampOrder.STRICT,
-           allow_empty: bool = False) -> Table:
-    return read_table(path, columns, order=order, allow_empty=allow_empty)
+           allow_empty: bool = False, any_order: bool = False) -> Table:
+    return read_table(path, columns, order=order, allow_empty=allow_empty, any_order=any_order)
 
 
 # ------------------------------------------------------------ per-file readers
@@ -147,21 +147,29 @@ def read_groundtruth_csv(path: str | Path) -> GroundTruth:
 
 
 def read_landmarks_csv(path: str | Path) -> Landmarks:
-    """``landmarks.csv``: header ``name,lat,lon,alt``; WGS84 deg, ellipsoidal m; names unique.
+    """Read ``landmarks.csv``: one known ground landmark a row.
 
+    Header ``name,lat,lon,alt`` (columns in any order, names matched loosely like
+    every flight CSV); a unique non-empty name (double-quoted if it holds a comma
+    or a quote), WGS84 latitude and longitude [deg] and ellipsoidal height [m].
     A header with no rows gives zero landmarks.
+
+    Args:
+        path: the file.
+
+    Returns:
+        Landmarks with ``lla`` (N, 3): lat, lon [deg], ellipsoidal alt [m], in file order.
+
+    Raises:
+        FormatError: naming the file, line and field, for a missing, unexpected or
+            repeated column, a wrong field count, an empty or duplicate name, a
+            non-numeric or non-finite value, or latitude/longitude out of range.
     """
-    t = _table(path, LANDMARK_COLUMNS, order=StampOrder.ANY, allow_empty=True)
+    t = _table(path, LANDMARK_COLUMNS, order=StampOrder.ANY, allow_empty=True, any_order=True)
     check_range(t, "lat", -90.0, 90.0)
     check_range(t, "lon", -180.0, 180.0)
-    names = t.text[0] if t.text else ()
-    seen: dict[str, int] = {}
-    for name, line in zip(names, t.lines.tolist()):
-        if name in seen:
-            raise FormatError(t.path, f"landmark name '{name}' repeats line {seen[name]}; names "
-                                      "must be unique", line=line, field="name")
-        seen[name] = line
-    return Landmarks(names=tuple(names), lla=t.values.reshape(len(t), 3).copy())
+    check_unique(t, "name", "landmark name")
+    return Landmarks(names=t.strings("name"), lla=t.values.reshape(len(t), 3).copy())
 
 
 # ------------------------------------------------------------ per-sensor readers

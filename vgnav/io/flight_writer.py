@@ -5,6 +5,9 @@ with :func:`~vgnav.io.flight_reader.read_flight` to prove it is valid, and only
 then renamed into place: a failure leaves ``out_dir`` as it was. Floats are
 written with Python ``repr`` (shortest text that reads back exactly), stamps as
 integers. See docs/flight-format.md.
+
+:func:`write_landmarks_csv` writes a lone ``landmarks.csv`` the same way (atomic,
+read back before the rename); ``vgnav.landmarks`` re-exports it.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import numpy as np
 from vgnav.errors import FormatError, VgnavError
 from vgnav.flight import BaroData, CameraData, FixData, Flight, GroundTruth, ImuData, Landmarks
 from vgnav.io import flight_reader as fr
+from vgnav.io.atomic import atomic_path
 from vgnav.io.csvio import Kind, write_table
 from vgnav.io.sensor_yaml import (baro_yaml_text, camera_yaml_text, flight_yaml_text,
                                   imu_yaml_text)
@@ -121,14 +125,45 @@ def _write_gt(d: Path, gt: GroundTruth) -> None:
 
 
 def _write_landmarks(path: Path, lm: Landmarks) -> None:
-    names = tuple(str(n) for n in lm.names)
+    """Write ``landmarks.csv`` in place (no value checks: the caller reads it back)."""
     lla = _shape("landmarks.lla", lm.lla, (None, 3))
-    _same_n("landmarks", names, lla)
-    for n in names:
-        if not n.strip() or n != n.strip() or any(c in n for c in ",\r\n\""):
-            raise ValueError(f"landmark name {n!r} must be non-empty, without surrounding "
-                             "spaces, commas, quotes or newlines")
-    write_table(path, LANDMARK_HEADER, [(_T, names)] + [(_F, lla[:, i]) for i in range(3)])
+    _same_n("landmarks", lm.names, lla)
+    for n in lm.names:
+        if not isinstance(n, str) or not n.strip() or n != n.strip() or \
+                any(c in n for c in "\r\n"):
+            raise ValueError(f"bad landmark name {n!r} (non-empty, no surrounding "
+                             "whitespace, no line breaks)")
+    write_table(path, LANDMARK_HEADER, [(_T, lm.names)] + [(_F, lla[:, i]) for i in range(3)])
+
+
+def write_landmarks_csv(path: str | Path, landmarks: Landmarks) -> None:
+    """Write ``landmarks.csv`` atomically (a temp file in the same folder, then a rename).
+
+    Values are written with full float precision (``repr``), so
+    :func:`~vgnav.io.flight_reader.read_landmarks_csv` returns exactly the same
+    numbers; names holding a comma or a quote are double-quoted. The temporary
+    file is read back before the rename, so anything the reader would refuse is
+    refused here and an existing file stays as it was.
+
+    Args:
+        path: destination file (its folder must exist).
+        landmarks: names and (N, 3) lat, lon [deg], ellipsoidal alt [m].
+
+    Raises:
+        ValueError: if ``landmarks`` is inconsistent (shape, bad or duplicate names,
+            non-finite values, latitude/longitude out of range).
+    """
+    p = Path(path)
+    with atomic_path(p) as tmp:
+        _write_landmarks(tmp, landmarks)
+        try:
+            fr.read_landmarks_csv(tmp)
+        except FormatError as exc:
+            row = None if exc.line is None else exc.line - 2  # line 1 is the header
+            where = "landmarks" if row is None or row < 0 else f"landmark at index {row}"
+            if exc.field is not None:
+                where += f", field '{exc.field}'"
+            raise ValueError(f"refusing to write {p}: {where}: {exc.detail}") from None
 
 
 def _looks_like_flight(d: Path) -> bool:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TextIO
@@ -31,6 +30,7 @@ from typing import TextIO
 import numpy as np
 
 from vgnav.errors import FormatError, VgnavError
+from vgnav.io.atomic import atomic_path
 from vgnav.trajectory import Trajectory, wxyz_to_xyzw, xyzw_to_wxyz
 
 TUM_FIELDS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
@@ -131,22 +131,12 @@ def read_tum(path: str | Path) -> Trajectory:
 
 
 def _atomic_write(path: Path, write: Callable[[TextIO], None]) -> None:
-    """Write through a temporary file in the target folder, then rename."""
+    """Write through a temporary file in the target folder (created if needed), then rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp_name, 0o644)  # mkstemp creates 0600; give the usual file mode
-        os.replace(tmp_name, path)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        write(fh)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def write_tum(path: str | Path, traj: Trajectory) -> None:
