@@ -8,8 +8,6 @@ seconds (flight stamps / 1e9), so ``vgnav eval DIR/batch.tum FLIGHT`` works.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -21,6 +19,7 @@ from vgnav.estimation.driver import RunResult, run_estimator
 from vgnav.estimation.factors import ImuModelConfig
 from vgnav.estimation.stream import StreamOptions, flight_stream, groundtruth_trajectory
 from vgnav.flight import NS_PER_S, Flight
+from vgnav.io.atomic import atomic_path
 from vgnav.io.tum import write_cov_csv, write_tum
 from vgnav.metrics.align import Alignment
 from vgnav.metrics.evaluate import EvalReport, evaluate
@@ -113,10 +112,8 @@ def write_outputs(flight: Flight, outcomes: dict[EstimatorMode, ModeOutcome], ou
     if any(oc.final_report is not None for oc in outcomes.values()):
         metrics = metrics_dict(outcomes)
         path = out / "metrics.json"
-        fd, tmp = tempfile.mkstemp(dir=out, prefix=".metrics.", suffix=".tmp")
-        with os.fdopen(fd, "w") as fh:
-            json.dump(metrics, fh, indent=2, allow_nan=False)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            tmp.write_text(json.dumps(metrics, indent=2, allow_nan=False))
         written.append(path)
     return written
 

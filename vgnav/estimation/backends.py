@@ -297,32 +297,25 @@ class IncrementalBackend:
         return g, self._solver.calculateEstimate()
 
 
+#: GTSAM accessor suffix of each vgnav key type (``Values.at<T>``, ``calculateEstimate<T>``).
+_KEY_TYPE = {"x": "Pose3", "v": "Vector", "b": "ConstantBias", "z": "Double"}
+
+
+def _key_type(key: int) -> str:
+    return _KEY_TYPE[chr(gtsam.Symbol(key).chr())]
+
+
 def _single(values: gtsam.Values, key: int) -> gtsam.Values:
     """A Values holding only ``key`` copied from ``values``."""
     out = gtsam.Values()
-    sym = chr(gtsam.Symbol(key).chr())
-    if sym == "x":
-        out.insert(key, values.atPose3(key))
-    elif sym == "v":
-        out.insert(key, values.atVector(key))
-    elif sym == "b":
-        out.insert(key, values.atConstantBias(key))
-    else:
-        out.insert(key, values.atDouble(key))
+    out.insert(key, getattr(values, "at" + _key_type(key))(key))
     return out
 
 
 def _estimate_one(solver, key: int) -> gtsam.Values:
+    """A Values holding the solver's current estimate of ``key``."""
     out = gtsam.Values()
-    sym = chr(gtsam.Symbol(key).chr())
-    if sym == "x":
-        out.insert(key, solver.calculateEstimatePose3(key))
-    elif sym == "v":
-        out.insert(key, solver.calculateEstimateVector(key))
-    elif sym == "b":
-        out.insert(key, solver.calculateEstimateConstantBias(key))
-    else:
-        out.insert(key, solver.calculateEstimateDouble(key))
+    out.insert(key, getattr(solver, "calculateEstimate" + _key_type(key))(key))
     return out
 
 

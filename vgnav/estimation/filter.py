@@ -193,14 +193,3 @@ class MarginalizingFilter:
                 pass
         return out
 
-
-def _one(values: gtsam.Values, key: int) -> gtsam.Values:
-    """Copy one key of any vgnav type (or a Vector for foreign keys)."""
-    from vgnav.estimation.backends import _single
-
-    try:
-        return _single(values, key)
-    except (RuntimeError, KeyError):
-        out = gtsam.Values()
-        out.insert(key, values.atVector(key))
-        return out

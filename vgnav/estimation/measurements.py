@@ -52,6 +52,31 @@ def _rigid(T: np.ndarray, name: str) -> np.ndarray:
     return m
 
 
+def _check_axes(axes: tuple[int, ...]) -> int:
+    n = len(axes)
+    if not (1 <= n <= 3 and all(a in (0, 1, 2) for a in axes) and len(set(axes)) == n):
+        raise ValueError("axes must be distinct indices among 0, 1, 2")
+    return n
+
+
+class _Interval:
+    """Mixin of the two-state measurements: checks and ``t`` = ``t_to``."""
+
+    t_from: float
+    t_to: float
+    arrival: float | None
+
+    @property
+    def t(self) -> float:
+        """Capture time of the later frame [s]."""
+        return self.t_to
+
+    def _check_interval(self) -> None:
+        _check_time(self.t_to, self.arrival)
+        if not self.t_from < self.t_to:
+            raise ValueError(f"{type(self).__name__} needs t_from < t_to")
+
+
 def _check_time(t: float, arrival: float | None) -> None:
     if not np.isfinite(t):
         raise ValueError("measurement time must be finite")
@@ -151,7 +176,7 @@ class LandmarkPoseFix:
 
 
 @dataclass(frozen=True)
-class RelativePose:
+class RelativePose(_Interval):
     """Relative body pose between two capture times (visual odometry).
 
     Attributes:
@@ -167,20 +192,14 @@ class RelativePose:
     cov: np.ndarray
     arrival: float | None = None
 
-    @property
-    def t(self) -> float:
-        return self.t_to
-
     def __post_init__(self) -> None:
-        _check_time(self.t_to, self.arrival)
-        if not self.t_from < self.t_to:
-            raise ValueError("RelativePose needs t_from < t_to")
+        self._check_interval()
         object.__setattr__(self, "from_T_to", _rigid(self.from_T_to, "from_T_to"))
         object.__setattr__(self, "cov", _cov(self.cov, 6, "cov"))
 
 
 @dataclass(frozen=True)
-class WorldDisplacement:
+class WorldDisplacement(_Interval):
     """Displacement of the body between two times, in world axes (planar VO, scale from baro).
 
     ``axes`` selects which world axes are measured: (0, 1) = horizontal E, N.
@@ -200,17 +219,9 @@ class WorldDisplacement:
     axes: tuple[int, ...] = (0, 1)
     arrival: float | None = None
 
-    @property
-    def t(self) -> float:
-        return self.t_to
-
     def __post_init__(self) -> None:
-        _check_time(self.t_to, self.arrival)
-        if not self.t_from < self.t_to:
-            raise ValueError("WorldDisplacement needs t_from < t_to")
-        n = len(self.axes)
-        if not (1 <= n <= 3 and all(a in (0, 1, 2) for a in self.axes) and len(set(self.axes)) == n):
-            raise ValueError("axes must be distinct indices among 0, 1, 2")
+        self._check_interval()
+        n = _check_axes(self.axes)
         object.__setattr__(self, "d_world", _vec(self.d_world, n, "d_world"))
         object.__setattr__(self, "cov", _cov(self.cov, n, "cov"))
 
@@ -235,9 +246,7 @@ class WorldVelocity:
 
     def __post_init__(self) -> None:
         _check_time(self.t, self.arrival)
-        n = len(self.axes)
-        if not (1 <= n <= 3 and all(a in (0, 1, 2) for a in self.axes) and len(set(self.axes)) == n):
-            raise ValueError("axes must be distinct indices among 0, 1, 2")
+        n = _check_axes(self.axes)
         object.__setattr__(self, "v_world", _vec(self.v_world, n, "v_world"))
         object.__setattr__(self, "cov", _cov(self.cov, n, "cov"))
 
