@@ -16,7 +16,7 @@ Levenberg-Marquardt call inside it), against ``gtsam.LevenbergMarquardtOptimizer
 run directly on the same graph and initial values with the same parameters.
 
 Run: ``PYTHONPATH=. python benchmarks/bench_backends.py [--repeat 3] [--quick]
-[--profile fixed-lag|isam2|filter|batch]``.
+[--covariances] [--only SECTION ...] [--profile fixed-lag|isam2|filter|batch]``.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ from vgnav.estimation import driver  # noqa: E402
 from vgnav.estimation.backends import IncrementalBackend, SmootherConfig, isam2_params  # noqa: E402
 from vgnav.estimation.config import EstimatorConfig, EstimatorMode  # noqa: E402
 from vgnav.estimation.driver import MeasurementStream, run_estimator  # noqa: E402
-from vgnav.estimation.filter import FilterConfig, MarginalizingFilter  # noqa: E402
+from vgnav.estimation.filter import MarginalizingFilter  # noqa: E402
 from vgnav.estimation.stream import StreamOptions, flight_stream  # noqa: E402
 from vgnav.estimation.timeline import GraphUpdate  # noqa: E402
 from vgnav.sim import FixParams, Scenario, SimConfig, simulate  # noqa: E402
@@ -65,8 +65,9 @@ def make_stream(duration: float, seed: int = 7) -> MeasurementStream:
 
 @dataclass
 class Recording:
-    """What one driver run handed to its back-end."""
+    """What one driver run handed to its back-end (and the back-end's own config)."""
 
+    backend_cfg: object              # SmootherConfig or FilterConfig, as built by the driver
     updates: list[GraphUpdate]
     states_after: list[int]          # states in the graph after each update
     driver_wall: float
@@ -77,13 +78,22 @@ class Recording:
 def record(stream: MeasurementStream, cfg: EstimatorConfig) -> tuple[Recording, object]:
     """Run the driver once, recording every update that reaches the back-end."""
     updates: list[GraphUpdate] = []
+    made: list = []
 
     class RecIncremental(IncrementalBackend):
+        def __init__(self, cfg, *a, **kw) -> None:
+            made.append(cfg)
+            super().__init__(cfg, *a, **kw)
+
         def update(self, upd: GraphUpdate) -> None:
             updates.append(upd)
             super().update(upd)
 
     class RecFilter(MarginalizingFilter):
+        def __init__(self, cfg, *a, **kw) -> None:
+            made.append(cfg)
+            super().__init__(cfg, *a, **kw)
+
         def update(self, upd: GraphUpdate) -> None:
             updates.append(upd)
             super().update(upd)
@@ -97,41 +107,57 @@ def record(stream: MeasurementStream, cfg: EstimatorConfig) -> tuple[Recording, 
     for u in updates:
         n += len(u.new_states)
         after.append(n)
-    return Recording(updates, after, wall, list(res.stats.update_times), res.stats.states), res
+    return Recording(made[0], updates, after, wall, list(res.stats.update_times), res.stats.states), res
 
 
 # -- replays ----------------------------------------------------------------
 
 def replay_vgnav(rec: Recording, make_backend) -> np.ndarray:
-    """Per-update seconds of a fresh vgnav back-end fed the recorded updates."""
+    """Per-update seconds of a fresh vgnav back-end fed the recorded updates.
+
+    Each timed step is ``update`` plus ``estimate`` of the states it added
+    (the driver needs them to predict the next state), as in :func:`replay_bare`.
+    """
     be = make_backend()
     out = np.empty(len(rec.updates))
     for k, u in enumerate(rec.updates):
         t0 = time.perf_counter()
         be.update(u)
+        for i in u.new_states:
+            be.estimate(i)
         out[k] = time.perf_counter() - t0
     return out
 
 
-def _prebuilt(rec: Recording) -> list[tuple[gtsam.NonlinearFactorGraph, gtsam.Values, dict, list[int], list[int]]]:
+_READ = {"x": "calculateEstimatePose3", "v": "calculateEstimateVector",
+         "b": "calculateEstimateConstantBias", "z": "calculateEstimateDouble"}
+
+
+def _prebuilt(rec: Recording) -> list[tuple]:
+    """Per update: graph, values, timestamp map, factor handles, removed handles, reads of the new keys."""
     out = []
     for u in rec.updates:
         g = gtsam.NonlinearFactorGraph()
         for _, f in u.factors:
             g.add(f)
+        reads = [(_READ[chr(gtsam.Symbol(k).chr())], k) for k in u.timestamps]
         out.append((g, u.values, {k: float(t) for k, t in u.timestamps.items()},
-                    [h for h, _ in u.factors], list(u.removed)))
+                    [h for h, _ in u.factors], list(u.removed), reads))
     return out
 
 
 def replay_bare(rec: Recording, smoother: SmootherConfig, lag: float | None) -> tuple[np.ndarray, int]:
-    """Per-update seconds of a bare GTSAM loop over the same updates (and the number of removals)."""
+    """Per-update seconds of a bare GTSAM loop over the same updates (and the number of removals).
+
+    Each timed step is the solver's ``update`` plus reading back the estimate of
+    the keys it added (as any loop must, to predict the next state).
+    """
     params = isam2_params(smoother)
     solver = gtsam.ISAM2(params) if lag is None else gtsam.IncrementalFixedLagSmoother(lag, params)
     index: dict[int, int] = {}
     removals = 0
     out = np.empty(len(rec.updates))
-    for k, (g, v, stamps, handles, removed) in enumerate(_prebuilt(rec)):
+    for k, (g, v, stamps, handles, removed, reads) in enumerate(_prebuilt(rec)):
         rm = [index.pop(h) for h in removed if h in index]
         removals += len(rm)
         t0 = time.perf_counter()
@@ -139,6 +165,8 @@ def replay_bare(rec: Recording, smoother: SmootherConfig, lag: float | None) -> 
             res = solver.update(g, v, rm)
         else:
             solver.update(g, v, stamps, rm)
+        for name, key in reads:
+            getattr(solver, name)(key)
         out[k] = time.perf_counter() - t0
         if handles:
             res = solver.getISAM2Result() if lag is not None else res
@@ -153,14 +181,14 @@ def med_p95(times: np.ndarray) -> tuple[float, float, int]:
     return float(np.median(x)), float(np.percentile(x, 95)), int(x.size)
 
 
-def window_stats(times: np.ndarray, states_after: list[int], n: int) -> tuple[float, float, int] | None:
-    """Median and p95 [ms] of the updates made while the graph held 0.9n..1.1n states."""
+def window_stats(times: np.ndarray, states_after: list[int], n: int) -> tuple[float, float, int, float] | None:
+    """Median, p95, count and mean [ms] of the updates made while the graph held 0.9n..1.1n states."""
     s = np.asarray(states_after)
     m = (s >= 0.9 * n) & (s <= 1.1 * n)
     if m.sum() < 5:
         return None
     x = times[m] * 1e3
-    return float(np.median(x)), float(np.percentile(x, 95)), int(m.sum())
+    return float(np.median(x)), float(np.percentile(x, 95)), int(m.sum()), float(np.mean(x))
 
 
 def best_of(runs: list[np.ndarray], states_after: list[int], n: int) -> tuple[float, float, int] | None:
@@ -172,45 +200,48 @@ def best_of(runs: list[np.ndarray], states_after: list[int], n: int) -> tuple[fl
 
 # -- sections ---------------------------------------------------------------
 
-def _fmt(x: tuple[float, float, int] | None) -> str:
-    return "      n/a        " if x is None else f"{x[0]:7.3f} {x[1]:7.3f}"
+def _fmt(x: tuple | None) -> str:
+    return f"{'n/a':>23}" if x is None else f"{x[0]:7.3f} {x[1]:7.3f} {x[3]:7.3f}"
 
 
-def bench_incremental(mode: EstimatorMode, stream: MeasurementStream, repeat: int, counts) -> None:
-    cfg = EstimatorConfig(mode=mode, final_covariance=False)
-    lag = None if mode is EstimatorMode.ISAM2 else cfg.fixed_lag
-    smoother = replace(cfg.smoother, lag=lag)
+def bench_incremental(mode: EstimatorMode, stream: MeasurementStream, repeat: int, counts,
+                      final_covariance: bool = False) -> None:
+    cfg = EstimatorConfig(mode=mode, final_covariance=final_covariance)
     rec, _ = record(stream, cfg)
+    smoother = rec.backend_cfg
     ours, bare = [], []
     removals = 0
     for _ in range(repeat):
         ours.append(replay_vgnav(rec, lambda: IncrementalBackend(smoother)))
-        b, removals = replay_bare(rec, smoother, lag)
+        b, removals = replay_bare(rec, smoother, smoother.lag)
         bare.append(b)
-    what = "full history" if lag is None else f"lag {lag:g} s"
-    print(f"\n{mode.value} ({what}): {len(rec.updates)} updates, {rec.states} states, "
-          f"{removals} factor removals; driver wall {rec.driver_wall:.1f} s "
+    what = "full history" if smoother.lag is None else f"lag {smoother.lag:g} s"
+    print(f"\n{mode.value} ({what}, final_covariance={final_covariance}): {len(rec.updates)} updates, "
+          f"{rec.states} states, {removals} factor removals; driver wall {rec.driver_wall:.1f} s "
           f"({rec.driver_wall / max(rec.states, 1) * 1e3:.2f} ms/state)")
-    print(f"  {'states':>6}  {'vgnav med   p95 [ms]':>20}  {'bare med   p95 [ms]':>20}  {'ratio':>6}  {'n':>5}")
+    print(f"  {'states':>6}  {'vgnav med/p95/mean [ms]':>23}  {'bare med/p95/mean [ms]':>23}  "
+          f"{'ratio':>6}  {'n':>5}")
+    meds = []
     for n in counts:
         a, b = best_of(ours, rec.states_after, n), best_of(bare, rec.states_after, n)
         ratio = f"{a[0] / b[0]:6.2f}" if a and b else "   n/a"
-        print(f"  {n:>6}  {_fmt(a):>20}  {_fmt(b):>20}  {ratio}  {a[2] if a else 0:>5}")
+        print(f"  {n:>6}  {_fmt(a):>23}  {_fmt(b):>23}  {ratio}  {a[2] if a else 0:>5}")
+        if a:
+            meds.append(a[0])
     drv = np.asarray(rec.driver_update_times)
-    print(f"  in-driver backend.update (first run, all updates): median {np.median(drv) * 1e3:.3f} ms, "
+    print(f"  in-driver backend.update (recording run, all updates): median {np.median(drv) * 1e3:.3f} ms, "
           f"p95 {np.percentile(drv, 95) * 1e3:.3f} ms")
     target = TARGETS_MS.get(mode.value)
     if target is not None:
-        meds = [best_of(ours, rec.states_after, n) for n in counts]
-        meds = [m[0] for m in meds if m]
-        verdict = "met" if meds and max(meds) <= target else "MISSED"
+        flat = len(meds) > 1 and max(meds) <= 1.5 * min(meds)
+        verdict = "met" if meds and max(meds) <= target and flat else "MISSED"
         print(f"  target: median <= {target} ms at every size, flat in flight length -> {verdict}")
 
 
-def bench_filter(stream: MeasurementStream, repeat: int) -> None:
-    cfg = EstimatorConfig(mode=EstimatorMode.FILTER, final_covariance=False)
+def bench_filter(stream: MeasurementStream, repeat: int, final_covariance: bool = False) -> None:
+    cfg = EstimatorConfig(mode=EstimatorMode.FILTER, final_covariance=final_covariance)
     rec, _ = record(stream, cfg)
-    fcfg = FilterConfig(lag=cfg.filter_lag)
+    fcfg = rec.backend_cfg
     ours, bare = [], []
     for _ in range(repeat):
         ours.append(replay_vgnav(rec, lambda: MarginalizingFilter(fcfg)))
@@ -218,7 +249,7 @@ def bench_filter(stream: MeasurementStream, repeat: int) -> None:
         bare.append(b)
     a = min((med_p95(r) for r in ours), key=lambda x: x[0])
     b = min((med_p95(r) for r in bare), key=lambda x: x[0])
-    print(f"\nfilter (window {cfg.filter_lag:g} s): {len(rec.updates)} steps, driver wall {rec.driver_wall:.1f} s "
+    print(f"\nfilter (window {cfg.filter_lag:g} s, final_covariance={final_covariance}): {len(rec.updates)} steps, driver wall {rec.driver_wall:.1f} s "
           f"({rec.driver_wall / max(rec.states, 1) * 1e3:.2f} ms/state)")
     print(f"  vgnav MarginalizingFilter.update: median {a[0]:.3f} ms, p95 {a[1]:.3f} ms")
     print(f"  bare IncrementalFixedLagSmoother (lag {cfg.filter_lag:g} s, same factors): "
@@ -263,6 +294,10 @@ def bench_batch(stream: MeasurementStream, repeat: int, duration: float) -> None
           f"that builds the graph and the initial values")
     print(f"  bare gtsam.LevenbergMarquardtOptimizer, same graph/initial/params: best {min(bare):.2f} s; "
           f"ratio LM {min(lms) / min(bare):.2f}, whole run {min(walls) / min(bare):.2f}")
+    t0 = time.perf_counter()
+    run_estimator(stream, EstimatorConfig(mode=EstimatorMode.BATCH, final_covariance=True))
+    print(f"  with final_covariance=True (vgnav's default; marginals of every state): "
+          f"{time.perf_counter() - t0:.2f} s")
     verdict = "met" if min(walls) <= BATCH_TARGET_S else "MISSED"
     print(f"  target: 10-minute flight batch-smoothed in <= {BATCH_TARGET_S:g} s -> {verdict}")
 
@@ -286,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="100 and 1000 states only, 2-minute batch flight")
     ap.add_argument("--profile", choices=[m.value for m in EstimatorMode], default=None,
                     help="also print a cProfile of one driver run in this mode")
+    ap.add_argument("--covariances", action="store_true",
+                    help="also time fixed-lag and filter with final_covariance=True (vgnav's default)")
     ap.add_argument("--only", nargs="+", choices=["isam2", "fixed-lag", "filter", "batch"],
                     default=["isam2", "fixed-lag", "filter", "batch"], help="sections to run")
     args = ap.parse_args(argv)
@@ -303,9 +340,13 @@ def main(argv: list[str] | None = None) -> int:
         bench_incremental(EstimatorMode.ISAM2, stream, args.repeat, counts)
     if "fixed-lag" in args.only:
         bench_incremental(EstimatorMode.FIXED_LAG, stream, args.repeat, counts)
+        if args.covariances:
+            bench_incremental(EstimatorMode.FIXED_LAG, stream, args.repeat, counts, final_covariance=True)
     if "filter" in args.only:
         short = make_stream(120.0)
         bench_filter(short, args.repeat)
+        if args.covariances:
+            bench_filter(short, args.repeat, final_covariance=True)
     if "batch" in args.only:
         bstream = make_stream(batch_s)
         bench_batch(bstream, max(1, min(args.repeat, 2)), batch_s)

@@ -2,18 +2,30 @@
 
 The GTSAM wheel ships a 470 s drive of KITTI's OXTS unit (``KittiEquivBiasedImu.txt``:
 100 Hz IMU; ``KittiGps_converted.txt``: 1 Hz GPS positions in a local, ENU-like
-world frame [m]). Every ``--every``-th GPS point (10 by default, i.e. one fix
-every 10 s) is handed to the estimator as a :class:`PositionFix`; all the other
-GPS points are held out and serve as ground truth. For each mode we report
-the RMSE (3-D, metres) at the held-out points of
+world frame [m]). Every ``--every``-th GPS point (file rows 10, 20, ... by default,
+i.e. one fix every 10 s, the same points GTSAM's example uses) is handed to the
+estimator as a robust :class:`PositionFix`; all the other GPS points are held
+out and serve as ground truth. For each mode we report the 3-D RMSE [m] at the
+held-out points of
 
-* the **final** estimate (smoothed for batch / iSAM2, the value each state had
-  when it left the window for fixed-lag / filter), and
+* the **final** estimate (smoothed for batch / iSAM2; for fixed-lag and filter
+  the value each state had when it left the window), and
 * the **online** estimate (each keyframe's estimate when it was the newest
-  state, before any later data; none for batch).
+  state, before any later data; none for batch): between two fixes this is
+  up to 9 s of pure IMU prediction.
 
-Both are evaluated at the held-out GPS times by interpolating the estimate
-between its keyframes (5 Hz: the interpolation error is centimetres).
+Both are evaluated at the held-out GPS times inside the estimate's span (from
+initialisation at the second fix, t = 20 s, on: 405 points) by interpolating
+between keyframes (2 Hz; 5 Hz changes the RMSE by < 0.05 m and is 4.5x slower).
+
+Measured (this 2-core machine, whole script ~7 s)::
+
+    estimator                 final   online
+    vgnav batch               0.709     -
+    vgnav isam2               0.709   11.35
+    vgnav fixed-lag           0.728   11.34
+    vgnav filter             10.16    12.39     (final = value leaving its 0.8 s window)
+    GTSAM example (QR)        0.81    12.9      (423 / 404 points; reference)
 
 File formats (learnt from GTSAM's ``examples/IMUKittiExampleGPS.py``):
 
@@ -28,12 +40,17 @@ File formats (learnt from GTSAM's ``examples/IMUKittiExampleGPS.py``):
   1.67e-4 (accel) and 2.91e-6 (gyro) at 100 Hz. GTSAM's example uses a GPS
   position variance of 0.07 m^2 (sigma 0.26 m); we use the same.
 
-Initialisation: the car is moving from the start, so vgnav's own initialiser
-(line fit through the fixes of a window, yaw = course) works once two fixes
-10 s apart have arrived; no heading is given by hand.
+Tuning (all through :class:`EstimatorConfig`, see :func:`kitti_config`): with the
+metadata's noise as is the smoother is badly overconfident (batch 7.1 m, online
+35 m): the data carry a slowly varying bias and other errors the white-noise
+densities do not cover, so every density is inflated 20x and the random walks
+reset to 0.4x / 4x (accel / gyro) the metadata's; the initial gyro-bias prior
+is tightened to 0.002 rad/s. The car is moving from the start, so vgnav's own
+initialiser (line through the fixes of a window, yaw = course) starts the
+estimator at the second fix; no heading is given by hand.
 
-Run: ``python examples/kitti_imu_gps.py [--modes batch isam2 fixed-lag filter]
-[--every 10] [--duration S] [--json OUT]``.
+Run (from the repository root): ``PYTHONPATH=. python examples/kitti_imu_gps.py
+[--modes batch isam2 fixed-lag filter] [--every 10] [--duration S] [--json OUT]``.
 """
 
 from __future__ import annotations
@@ -211,11 +228,16 @@ def make_stream(seq: KittiSequence, every: int = 10, sigma: float = GPS_SIGMA, r
 NOISE_INFLATION = 20.0
 ACCEL_RW_FACTOR = 0.4
 GYRO_RW_FACTOR = 4.0
+#: Initial gyro-bias sigma [rad/s] (0.11 deg/s). vgnav's default (0.01 rad/s) suits
+#: UAV-grade MEMS gyros; with the default the early heading error leaks into the bias and
+#: the online estimate is 2.6 m worse (measured: 13.9 m vs 11.3 m fixed-lag online RMSE).
+GYRO_BIAS_SIGMA = 0.002
 
 
 def kitti_config(mode: EstimatorMode, seq: KittiSequence, every: int = 10, *,
                  noise_inflation: float = NOISE_INFLATION, accel_rw_factor: float = ACCEL_RW_FACTOR,
-                 gyro_rw_factor: float = GYRO_RW_FACTOR, keyframe_rate_hz: float = 2.0,
+                 gyro_rw_factor: float = GYRO_RW_FACTOR, gyro_bias_sigma: float = GYRO_BIAS_SIGMA,
+                 keyframe_rate_hz: float = 2.0,
                  fixed_lag: float | None = None) -> EstimatorConfig:
     """The estimator options used for KITTI (everything through :class:`EstimatorConfig`).
 
@@ -225,6 +247,7 @@ def kitti_config(mode: EstimatorMode, seq: KittiSequence, every: int = 10, *,
         every: GPS decimation (fixes are ``every`` seconds apart).
         noise_inflation: factor on every IMU density (``ImuModelConfig.noise_inflation``).
         accel_rw_factor, gyro_rw_factor: effective bias random walks relative to the metadata.
+        gyro_bias_sigma: prior sigma of the initial gyro bias [rad/s].
         keyframe_rate_hz: keyframe rate; 2 Hz keeps the interpolation error at the GPS
             times at millimetres (5 Hz gives the same RMSE to 1e-4 m, 2.5x slower).
         fixed_lag: fixed-lag window [s] (default: four fix intervals + 1 s).
@@ -237,7 +260,7 @@ def kitti_config(mode: EstimatorMode, seq: KittiSequence, every: int = 10, *,
     imu = ImuModelConfig(noise=noise, noise_inflation=noise_inflation, body_T_imu=seq.body_T_imu)
     # The car moves from the start: two fixes one interval apart give position, velocity and
     # yaw (= course); no hand-given heading.
-    init = InitConfig(window=gap + 0.5, min_fixes=2, min_speed=1.0)
+    init = InitConfig(window=gap + 0.5, min_fixes=2, min_speed=1.0, sigma_gyro_bias=gyro_bias_sigma)
     return EstimatorConfig(mode=mode, imu=imu, init=init, final_covariance=False,
                            timeline=TimelineConfig(keyframe_rate_hz=keyframe_rate_hz),
                            fixed_lag=fixed_lag if fixed_lag is not None else 4 * gap + 1.0)
@@ -300,7 +323,7 @@ def format_table(results: list[ModeResult], every: int) -> str:
     def f(x: float) -> str:
         return "   -   " if not np.isfinite(x) else f"{x:7.3f}"
 
-    lines = [f"KITTI IMU+GPS, every {every}th GPS point used, others held out; 3-D RMSE [m]",
+    lines = [f"KITTI IMU+GPS, every {every}-th GPS point used as a fix, the others held out; 3-D RMSE [m]",
              f"{'estimator':<22}{'final':>9}{'online':>9}{'n_final':>9}{'n_online':>9}{'states':>8}{'wall s':>8}"]
     for r in results:
         lines.append(f"{'vgnav ' + r.mode:<22}{f(r.rmse_final):>9}{f(r.rmse_online):>9}"
@@ -335,13 +358,14 @@ def main(argv: list[str] | None = None) -> int:
                     choices=[m.value for m in EstimatorMode], help="estimator modes to run (default: all)")
     ap.add_argument("--every", type=int, default=10,
                     help="use every N-th GPS point as a fix, hold out the rest (default 10)")
-    ap.add_argument("--duration", type=float, default=None, help="use only the first S seconds")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="use only the first S seconds (at least ~25 s: the estimator starts at the second fix)")
     ap.add_argument("--json", type=Path, default=None, metavar="OUT", help="also write the results as JSON")
     args = ap.parse_args(argv)
     try:
         modes = [EstimatorMode(m) for m in args.modes]
         results = run_kitti(modes, args.every, args.duration)
-    except (VgnavError, FormatError) as exc:
+    except (VgnavError, ValueError) as exc:  # FormatError is a VgnavError; ValueError: cannot initialise
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(format_table(results, args.every))

@@ -3,7 +3,8 @@
 On the first 60 s of the sequence (fixes every 10 s, 36 held-out GPS points
 after initialisation) the estimators must stay within bounds that the same
 IMU without the later fixes (dead reckoning from the initial state) misses by
-far. Measured here: batch final 1.3 m, fixed-lag final 2.6 m and online 37 m;
+far. Measured here: batch final 1.15 m, fixed-lag final 1.27 m and online 26 m
+(the first 40 s after initialisation are the hardest part of the drive);
 dead reckoning 125 m.
 """
 
@@ -24,7 +25,7 @@ from vgnav.estimation.driver import run_estimator
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "kitti_imu_gps.py"
 FINAL_BOUND_M = 5.0    # batch / fixed-lag smoothed estimate at the held-out points
-ONLINE_BOUND_M = 70.0  # newest-state estimate, up to 9 s of pure IMU prediction
+ONLINE_BOUND_M = 50.0  # newest-state estimate, up to 9 s of pure IMU prediction
 
 
 @pytest.fixture(scope="module")
