@@ -64,7 +64,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
-import tempfile  # noqa: E402
+from vgnav.io.atomic import atomic_path  # noqa: E402
 import time  # noqa: E402
 from dataclasses import asdict, dataclass, replace  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -277,6 +277,7 @@ class ModeResult:
     n_online: int
     states: int
     wall_s: float
+    rmse_final_after_init: float = float("nan")  # final estimate, held-out points after initialisation
 
 
 def heldout_rmse(est: Trajectory | None, truth: Trajectory) -> tuple[float, int]:
@@ -303,7 +304,9 @@ def run_mode(seq: KittiSequence, mode: EstimatorMode, every: int = 10, sigma: fl
     wall = time.perf_counter() - t0
     rf, nf = heldout_rmse(res.final, truth)
     ro, no = heldout_rmse(res.online, truth)
-    return ModeResult(mode.value, rf, ro, nf, no, res.stats.states, wall), res
+    after = truth.select(truth.t >= res.stats.t_online_start)
+    rfa, _ = heldout_rmse(res.final, after)
+    return ModeResult(mode.value, rf, ro, nf, no, res.stats.states, wall, rfa), res
 
 
 def run_kitti(modes: list[EstimatorMode], every: int = 10, duration: float | None = None,
@@ -324,13 +327,16 @@ def format_table(results: list[ModeResult], every: int) -> str:
         return "   -   " if not np.isfinite(x) else f"{x:7.3f}"
 
     lines = [f"KITTI IMU+GPS, every {every}-th GPS point used as a fix, the others held out; 3-D RMSE [m]",
-             f"{'estimator':<22}{'final':>9}{'online':>9}{'n_final':>9}{'n_online':>9}{'states':>8}{'wall s':>8}"]
+             f"{'estimator':<22}{'final':>9}{'final*':>9}{'online':>9}{'n_final':>9}{'n_online':>9}"
+             f"{'states':>8}{'wall s':>8}"]
     for r in results:
-        lines.append(f"{'vgnav ' + r.mode:<22}{f(r.rmse_final):>9}{f(r.rmse_online):>9}"
-                     f"{r.n_final:>9d}{r.n_online:>9d}{r.states:>8d}{r.wall_s:>8.2f}")
+        lines.append(f"{'vgnav ' + r.mode:<22}{f(r.rmse_final):>9}{f(r.rmse_final_after_init):>9}"
+                     f"{f(r.rmse_online):>9}{r.n_final:>9d}{r.n_online:>9d}{r.states:>8d}{r.wall_s:>8.2f}")
     if every == 10:
-        lines.append(f"{'GTSAM example (QR)':<22}{f(REFERENCE_RMSE['final']):>9}{f(REFERENCE_RMSE['online']):>9}"
-                     f"{423:>9d}{404:>9d}{'':>8}{'':>8}")
+        lines.append(f"{'GTSAM example (QR)':<22}{f(REFERENCE_RMSE['final']):>9}{'':>9}"
+                     f"{f(REFERENCE_RMSE['online']):>9}{423:>9d}{404:>9d}{'':>8}{'':>8}")
+    lines.append("final* = final estimate scored only at held-out points after vgnav's initialisation "
+                 "(the points its online estimate covers)")
     return "\n".join(lines)
 
 
@@ -340,15 +346,8 @@ def _json_clean(d: dict) -> dict:
 
 
 def _write_json_atomic(path: Path, obj: object) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(obj, fh, indent=2, allow_nan=False)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    with atomic_path(Path(path).resolve()) as tmp:
+        tmp.write_text(json.dumps(obj, indent=2, allow_nan=False), encoding="utf-8")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -46,14 +46,20 @@ def test_run_writes_every_named_file(run_out):
     assert (res / "metrics.json").is_file()
 
 
+def _inside(est, gt, tol=1e-6):
+    """Estimate samples within GT's span (absolute TUM seconds carry ~0.2 us of rounding)."""
+    inside = (est.t >= gt.t[0] - tol) & (est.t <= gt.t[-1] + tol)
+    return inside, np.clip(est.t[inside], gt.t[0], gt.t[-1])
+
+
 def test_outputs_agree_with_ground_truth(run_out, flight_dir):
     """Independent check: re-evaluate the written TUM files against the flight's GT file."""
     gt = load_trajectory(flight_dir)
     metrics = json.loads((run_out / "res" / "metrics.json").read_text())
     for mode in ("batch", "isam2", "fixed-lag", "filter"):
         est = read_tum(run_out / "res" / f"{mode}.tum")
-        inside = (est.t >= gt.t[0]) & (est.t <= gt.t[-1])
-        e = np.linalg.norm(est.p[inside] - gt.interpolate(est.t[inside]).p, axis=1)
+        inside, tq = _inside(est, gt)
+        e = np.linalg.norm(est.p[inside] - gt.interpolate(tq).p, axis=1)
         rmse = float(np.sqrt(np.mean(e ** 2)))
         # Fixes are 3 m sigma; dead reckoning alone would be off by tens of metres.
         assert rmse < 3.0, (mode, rmse)
@@ -91,8 +97,8 @@ def test_rerun_recording_holds_what_was_logged(run_out, flight_dir):
     # The logged error series equals the error recomputed from the written files.
     gt = load_trajectory(flight_dir)
     est = read_tum(run_out / "res" / "isam2_online.tum")
-    inside = (est.t >= gt.t[0]) & (est.t <= gt.t[-1])
-    want = np.linalg.norm(est.p[inside] - gt.interpolate(est.t[inside]).p, axis=1)
+    inside, tq = _inside(est, gt)
+    want = np.linalg.norm(est.p[inside] - gt.interpolate(tq).p, axis=1)
     t, got = _scalars(run_out / "cmp.rrd", "/errors/isam2/online")
     assert got.shape == want.shape
     np.testing.assert_allclose(got, want, atol=1e-5)

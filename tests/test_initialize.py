@@ -73,7 +73,7 @@ def test_no_motion_and_no_heading_waits():
 
 def test_no_motion_with_known_heading():
     fixes = _fixes(np.arange(0.0, 3.0, 0.5), [10.0, 20.0, 30.0], [0.0, 0.0, 0.0])
-    out = try_initialize(fixes, [], _level_accel(), InitConfig(initial_heading=-2.0))
+    out = try_initialize(fixes, [], _level_accel(), InitConfig(initial_heading=-2.0, anchor_first=False))
     assert out is not None
     t0, prior = out
     assert t0 == pytest.approx(2.5)
@@ -91,7 +91,7 @@ def test_too_few_fixes_waits():
 def test_yaw_is_course_for_fixes_along_a_line(course):
     v = 12.0 * np.array([np.cos(course), np.sin(course), 0.3])
     t = np.arange(0.0, 3.01, 0.5)
-    out = try_initialize(_fixes(t, [100.0, -50.0, 120.0], v), [], _level_accel(), InitConfig())
+    out = try_initialize(_fixes(t, [100.0, -50.0, 120.0], v), [], _level_accel(), InitConfig(anchor_first=False))
     assert out is not None
     t0, prior = out
     assert t0 == pytest.approx(3.0)
@@ -109,12 +109,29 @@ def test_window_ignores_old_fixes_and_noise_gives_sane_sigmas():
     t = np.arange(0.0, 6.01, 0.5)
     fixes = _fixes(t, [0.0, 0.0, 50.0], v, sigma=2.0, rng=rng)
     fixes[0] = PositionFix(t=0.0, p_world=np.array([500.0, 500.0, 500.0]), cov=np.full(3, 4.0))  # outside window
-    _, prior = try_initialize(fixes, [], _level_accel(), InitConfig(window=3.0))
+    _, prior = try_initialize(fixes, [], _level_accel(), InitConfig(window=3.0, anchor_first=False))
     assert np.angle(np.exp(1j * (_yaw(prior.world_T_body) + np.pi / 2))) == pytest.approx(0.0, abs=0.15)
     np.testing.assert_allclose(prior.v_world, v, atol=3.0)
     np.testing.assert_allclose(prior.world_T_body[:3, 3], [0.0, -90.0, 50.0], atol=5.0)
     assert 0.05 < prior.sigma_rot[2] <= 0.5
     assert prior.sigma_vel > 1.0 and all(s > 1.0 for s in prior.sigma_pos)
+
+
+@pytest.mark.parametrize("course", [0.0, 2.5, -1.2])
+def test_anchor_first_starts_at_the_window_start_with_loose_priors(course):
+    v = 12.0 * np.array([np.cos(course), np.sin(course), 0.3])
+    t = np.arange(0.0, 3.01, 0.5)
+    fixes = _fixes(t, [100.0, -50.0, 120.0], v)
+    t0, prior = try_initialize(fixes, [], _level_accel(), InitConfig(anchor_first=True))
+    assert t0 == pytest.approx(0.0)
+    np.testing.assert_allclose(prior.world_T_body[:3, 3], [100.0, -50.0, 120.0], atol=1e-9)
+    np.testing.assert_allclose(prior.v_world, v, atol=1e-9)
+    assert np.angle(np.exp(1j * (_yaw(prior.world_T_body) - course))) == pytest.approx(0.0, abs=1e-9)
+    # The window's fixes are re-added as factors: the prior must not also carry their information.
+    _, tight = try_initialize(fixes, [], _level_accel(), InitConfig(anchor_first=False))
+    assert prior.sigma_vel >= 3.0 > tight.sigma_vel
+    assert prior.sigma_rot[2] >= 0.5
+    assert all(a >= b for a, b in zip(prior.sigma_pos, tight.sigma_pos))
 
 
 def test_tilt_comes_from_the_accelerometer():

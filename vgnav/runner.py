@@ -57,12 +57,13 @@ def estimator_config(flight: Flight, mode: EstimatorMode, base: EstimatorConfig)
 
 
 def _evaluate(est: Trajectory, gt: Trajectory | None) -> EvalReport | None:
+    """Unaligned evaluation (the world frame is absolute); None without ground truth or overlap."""
     if gt is None:
         return None
-    inside = (est.t >= gt.t[0]) & (est.t <= gt.t[-1])
-    if inside.sum() < 2:
+    try:
+        return evaluate(est, gt, align=Alignment.NONE)  # association drops samples outside GT's span
+    except VgnavError:
         return None
-    return evaluate(est.select(inside), gt, align=Alignment.NONE, cov=None)
 
 
 def run_flight(flight: Flight, opts: RunOptions = RunOptions(), progress=None) -> dict[EstimatorMode, ModeOutcome]:
@@ -121,8 +122,8 @@ def write_outputs(flight: Flight, outcomes: dict[EstimatorMode, ModeOutcome], ou
 def _nees(traj: Trajectory | None, gt: Trajectory | None) -> float | None:
     if traj is None or gt is None or traj.cov_p is None:
         return None
-    inside = (traj.t >= gt.t[0]) & (traj.t <= gt.t[-1])
-    e = traj.p[inside] - gt.interpolate(traj.t[inside]).p
+    inside = (traj.t >= gt.t[0] - 1e-6) & (traj.t <= gt.t[-1] + 1e-6)
+    e = traj.p[inside] - gt.interpolate(np.clip(traj.t[inside], gt.t[0], gt.t[-1])).p
     c = traj.cov_p[inside]
     return float(np.mean(np.einsum("ni,ni->n", e, np.linalg.solve(c, e[..., None])[..., 0])))
 

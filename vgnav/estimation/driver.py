@@ -64,7 +64,8 @@ class RunStats:
     rebuilds: int = 0
     update_times: list[float] = field(default_factory=list)
     wall_time: float = 0.0
-    t_init: float | None = None
+    t_init: float | None = None          # time of the first state [s]
+    t_online_start: float | None = None  # capture time of the newest measurement used to initialise [s]
 
 
 @dataclass(frozen=True)
@@ -159,7 +160,7 @@ class _Run:
 
     def record_online(self) -> None:
         """Record the newest state's estimate once, before later data touch it."""
-        if not self.timeline.chain:
+        if not self.cfg.mode.online or not self.timeline.chain:
             return
         newest = self.timeline.chain[-1]
         if newest == self._recorded_newest:
@@ -341,12 +342,16 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
             tl.reset_imu(imu_t[k0:fed], gyro[k0:fed], accel[k0:fed])
             run.apply(tl.start(t0, prior))
             run.stats.t_init = t0
+            run.stats.t_online_start = t_last
             started = True
-            run.apply(tl.advance(run.estimate))
-            # Fixes already seen after t0 are used now.
-            for f in fixes_seen + poses_seen:
-                if f.t > t0 + tl.cfg.attach_tolerance and not run.attach(f):
+            # Measurements already seen are used now, in capture order and before
+            # the keyframes up to "now" exist (so none falls behind the horizon).
+            # With anchor_first the prior is loose and the fix at t0 is added too.
+            t_min = t0 - tl.cfg.attach_tolerance if cfg.init.anchor_first else t0 + tl.cfg.attach_tolerance
+            for f in sorted(fixes_seen + poses_seen, key=lambda f: f.t):
+                if f.t >= t_min and not run.attach(f):
                     run.pending.append(f)
+            run.apply(tl.advance(run.estimate))
             continue
         if not run.attach(m):
             run.pending.append(m)

@@ -34,12 +34,16 @@ class InitConfig:
         min_speed: horizontal speed above which yaw = course [m/s].
         initial_heading: yaw [rad, ENU: 0 = body x east, counter-clockwise] if known.
         sigma_accel_bias, sigma_gyro_bias: initial bias sigmas.
+        anchor_first: start at the window's first fix with loose priors (the
+            driver then adds the window's fixes as factors), instead of at its
+            last fix with a prior summarising the whole fit.
     """
 
     window: float = 3.0
     min_fixes: int = 4
     min_speed: float = 2.0
     initial_heading: float | None = None
+    anchor_first: bool = True
     sigma_accel_bias: float = 0.1
     sigma_gyro_bias: float = 0.01
 
@@ -106,6 +110,13 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
         yaw, sigma_yaw = float(cfg.initial_heading), 0.1
     else:
         return None
+    t_start = t_last
+    if cfg.anchor_first and len(win) >= 2:
+        # The window's fixes are added again as factors: keep the prior loose so
+        # that their information is not counted twice.
+        t_start = float(t[0])
+        p0 = p0 + v0 * (t_start - t_last)
+        sigma_p, sigma_v, sigma_yaw = max(sig, sigma_p), max(3.0, sigma_v), max(0.5, sigma_yaw)
     T = pose_from_euler(roll, pitch, yaw, p0)
-    return t_last, StatePrior(world_T_body=T, v_world=v0, sigma_rot=(0.05, 0.05, sigma_yaw),
+    return t_start, StatePrior(world_T_body=T, v_world=v0, sigma_rot=(0.05, 0.05, sigma_yaw),
                               sigma_pos=(sigma_p,) * 3, sigma_vel=float(sigma_v), **sig_b)

@@ -110,6 +110,8 @@ class StateTimeline:
         self._next_handle = 0
         self._imu_handle: dict[tuple[int, int], list[int]] = {}  # (a, b) -> handles of IMU (+baro) factors
         self.next_keyframe: float | None = None
+        self._t_start = 0.0
+        self._n_keyframe = 0  # keyframe k is at t_start + k / rate (no accumulated rounding)
         self.rejected_old = 0
 
     # -- IMU ----------------------------------------------------------------
@@ -214,6 +216,7 @@ class StateTimeline:
         nav = gtsam.NavState(gtsam.Pose3(prior.world_T_body), np.asarray(prior.v_world, float))
         self._insert_values(upd, i, nav, StateEstimate(nav, gtsam.imuBias.ConstantBias(), prior.baro_bias))
         dt = 1.0 / self.cfg.keyframe_rate_hz
+        self._t_start, self._n_keyframe = t, 1
         self.next_keyframe = t + dt
         return upd
 
@@ -248,7 +251,8 @@ class StateTimeline:
                                              u.values.atConstantBias(B(i)),
                                              u.values.atDouble(Z(i)) if u.values.exists(Z(i)) else 0.0)
                 upd.merge(u)
-            self.next_keyframe = t + dt
+            self._n_keyframe += 1
+            self.next_keyframe = self._t_start + self._n_keyframe * dt
         return upd
 
     def state_at(self, t: float, estimate: EstimateFn) -> tuple[int | None, GraphUpdate]:

@@ -56,10 +56,15 @@ def _series(rec: rr.RecordingStream, path: str, t: np.ndarray, y: np.ndarray) ->
                          columns=rr.Scalars.columns(scalars=y[ok]))
 
 
+def _inside(est: Trajectory, gt: Trajectory, tol: float = 1e-6) -> np.ndarray:
+    """Samples of ``est`` within GT's time span (with a rounding tolerance [s])."""
+    return (est.t >= gt.t[0] - tol) & (est.t <= gt.t[-1] + tol)
+
+
 def _error(est: Trajectory, gt: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-    inside = (est.t >= gt.t[0]) & (est.t <= gt.t[-1])
+    inside = _inside(est, gt)
     t = est.t[inside]
-    return t, est.p[inside] - gt.interpolate(t).p
+    return t, est.p[inside] - gt.interpolate(np.clip(t, gt.t[0], gt.t[-1])).p
 
 
 def _ellipsoids(cov: np.ndarray, k: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
@@ -117,7 +122,7 @@ def log_comparison(path: str | Path, gt: Trajectory | None, results: dict[str, t
             _series(rec, f"errors/{mode}/{kind}", t, np.linalg.norm(e, axis=1))
         t, e = _error(bounded, gt)
         if bounded.cov_p is not None:
-            inside = (bounded.t >= gt.t[0]) & (bounded.t <= gt.t[-1])
+            inside = _inside(bounded, gt)
             sd = np.sqrt(np.diagonal(bounded.cov_p[inside], axis1=1, axis2=2))
             for a, name in enumerate(AXES):
                 base = f"bounds/{mode}/{name}"
