@@ -9,6 +9,7 @@ estimate as known when it was the newest state, before any later data.
 
 from __future__ import annotations
 
+import bisect
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -217,7 +218,6 @@ class _Run:
 
     def _predict_position(self, t: float) -> np.ndarray | None:
         tl = self.timeline
-        import bisect
         j = bisect.bisect_right(tl.times, t) - 1
         if j < 0 or t > tl.imu_end + 1e-9:
             return None
