@@ -158,3 +158,29 @@ def test_landmark_pose_is_used_when_given():
     np.testing.assert_allclose(prior.sigma_pos, [0.5, 0.5, 2.0])         # floored at 0.5 m
     # without any fix at all, the pose still initialises
     assert try_initialize([], [pose], np.empty((0, 3)), InitConfig()) is not None
+
+
+def test_window_grows_until_the_course_is_known_in_slow_flight():
+    """2.9 m/s, 1 Hz fixes with sigma 3 m: 3 s of fixes give a ~60 deg course sigma; wait for more."""
+    rng = np.random.default_rng(11)
+    course = 0.35
+    v = 2.9 * np.array([np.cos(course), np.sin(course), -0.15])
+    cfg = InitConfig(max_heading_sigma=0.15)
+    t_all = np.arange(0.0, 25.0, 1.0)
+    fixes = _fixes(t_all, [400.0, 150.0, 60.0], v, sigma=3.0, rng=rng)
+    assert try_initialize(fixes[:4], [], _level_accel(), cfg) is None  # too early
+    started = next(k for k in range(4, len(fixes) + 1) if try_initialize(fixes[:k], [], _level_accel(), cfg))
+    t0, prior = try_initialize(fixes[:started], [], _level_accel(), cfg)
+    span = fixes[started - 1].t - t0
+    # Accepted once sqrt(12/n) * sigma / span / speed <= 0.15, i.e. after ~8-12 s of fixes.
+    assert 6.0 <= span <= 20.0
+    assert abs(np.angle(np.exp(1j * (_yaw(prior.world_T_body) - course)))) < 3 * 0.15
+
+
+def test_turning_flight_is_not_fitted_as_a_line():
+    """Fixes around a tight circle are not a constant-velocity segment: keep waiting."""
+    t = np.arange(0.0, 6.01, 0.5)
+    w, r = 0.6, 30.0
+    fixes = [PositionFix(t=float(k), p_world=np.array([r * np.cos(w * k), r * np.sin(w * k), 100.0]),
+                         cov=np.full(3, 1.0)) for k in t]
+    assert try_initialize(fixes, [], _level_accel(), InitConfig()) is None

@@ -29,7 +29,9 @@ class InitConfig:
     """Options of the initialiser.
 
     Attributes:
-        window: span of fixes used for the line fit [s].
+        window: shortest span of fixes used for the line fit [s].
+        max_window: the window grows (x1.5) up to this span [s] until the course of
+            the fit is known to ``max_heading_sigma`` [rad] (slow flight needs longer).
         min_fixes: fixes needed in the window.
         min_speed: horizontal speed above which yaw = course [m/s].
         initial_heading: yaw [rad, ENU: 0 = body x east, counter-clockwise] if known.
@@ -40,6 +42,8 @@ class InitConfig:
     """
 
     window: float = 3.0
+    max_window: float = 20.0
+    max_heading_sigma: float = 0.15
     min_fixes: int = 4
     min_speed: float = 2.0
     initial_heading: float | None = None
@@ -66,6 +70,41 @@ def pose_from_euler(roll: float, pitch: float, yaw: float, p: np.ndarray) -> np.
     return T
 
 
+def _fit_line(fixes: list[PositionFix], t_last: float):
+    """Constant-velocity least-squares fit: (t, p(t_last), v, sigma_p, sigma_v, sigma_fix, chi2/dof)."""
+    t = np.array([f.t for f in fixes])
+    P = np.array([f.p_world for f in fixes])
+    sig = float(np.sqrt(np.mean([np.trace(f.cov) / 3 for f in fixes])))
+    A = np.column_stack([np.ones_like(t), t - t_last])
+    coef, *_ = np.linalg.lstsq(A, P, rcond=None)
+    n, span = len(fixes), float(t[-1] - t[0])
+    dof = max(3 * (n - 2), 1)
+    chi2 = float(np.sum((P - A @ coef) ** 2) / sig ** 2) / dof
+    sigma_v_fit = np.sqrt(12.0 / n) * sig / span  # slope sigma of a uniform-sampled line fit
+    return t, coef[0], coef[1], sig * 2.0 / np.sqrt(n) + 1.0, 2.0 * sigma_v_fit + 1.0, sig, chi2, sigma_v_fit
+
+
+def _choose_window(fixes: list[PositionFix], cfg: InitConfig):
+    """The shortest window (from ``cfg.window`` to ``cfg.max_window``) whose course is known
+    to ``cfg.max_heading_sigma``; None while no window qualifies (too slow, too few fixes, or
+    not moving on a straight line)."""
+    t_last = fixes[-1].t
+    w = cfg.window
+    while w <= cfg.max_window + 1e-9:
+        win = [f for f in fixes if f.t >= t_last - w]
+        if len(win) >= cfg.min_fixes and win[-1].t - win[0].t > 0:
+            t, p0, v0, sigma_p, sigma_v, sig, chi2, sigma_v_fit = _fit_line(win, t_last)
+            if chi2 > 4.0:  # not a straight, constant-velocity segment: a longer window won't help
+                return None
+            speed = float(np.hypot(v0[0], v0[1]))
+            if speed > 0 and sigma_v_fit / speed <= cfg.max_heading_sigma:
+                return t, p0, v0, sigma_p, sigma_v, sig
+        if win and win[0] is fixes[0]:
+            return None  # no older fixes to widen the window with
+        w *= 1.5
+    return None
+
+
 def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel: np.ndarray,
                    cfg: InitConfig) -> tuple[float, StatePrior] | None:
     """Initial time and prior from what has arrived so far, or None to keep waiting.
@@ -87,23 +126,18 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
     if not fixes:
         return None
     t_last = fixes[-1].t
-    win = [f for f in fixes if f.t >= t_last - cfg.window]
-    if len(win) < cfg.min_fixes and cfg.initial_heading is None:
+    fit = _choose_window(fixes, cfg)
+    if fit is None and cfg.initial_heading is None:
         return None
-    t = np.array([f.t for f in win])
-    P = np.array([f.p_world for f in win])
-    sig = float(np.sqrt(np.mean([np.trace(f.cov) / 3 for f in win])))
-    if len(win) >= 2 and t[-1] - t[0] > 0:
-        A = np.column_stack([np.ones_like(t), t - t_last])
-        coef, *_ = np.linalg.lstsq(A, P, rcond=None)
-        p0, v0 = coef[0], coef[1]
-        span = t[-1] - t[0]
-        sigma_v = 2.0 * np.sqrt(12.0 / len(win)) * sig / span + 1.0
-        sigma_p = sig * 2.0 / np.sqrt(len(win)) + 1.0
+    if fit is None:  # known heading: the last fixes' mean, at rest
+        win = [f for f in fixes if f.t >= t_last - cfg.window]
+        P = np.array([f.p_world for f in win])
+        sig = float(np.sqrt(np.mean([np.trace(f.cov) / 3 for f in win])))
+        t, p0, v0, sigma_p, sigma_v = np.array([f.t for f in win]), P.mean(axis=0), np.zeros(3), sig, 5.0
     else:
-        p0, v0, sigma_v, sigma_p = P[-1], np.zeros(3), 5.0, sig
+        t, p0, v0, sigma_p, sigma_v, sig = fit
     speed = float(np.hypot(v0[0], v0[1]))
-    if speed >= cfg.min_speed:
+    if fit is not None and speed >= cfg.min_speed:
         yaw = float(np.arctan2(v0[1], v0[0]))
         sigma_yaw = min(float(sigma_v / speed) + 0.05, 0.5)
     elif cfg.initial_heading is not None:
@@ -111,7 +145,7 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
     else:
         return None
     t_start = t_last
-    if cfg.anchor_first and len(win) >= 2:
+    if cfg.anchor_first and len(t) >= 2:
         # The window's fixes are added again as factors: keep the prior loose so
         # that their information is not counted twice.
         t_start = float(t[0])
