@@ -279,6 +279,11 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
         RunResult with the final and (online modes) online trajectories.
     """
     wall0 = time.perf_counter()
+    if cfg.mode is EstimatorMode.FILTER and cfg.init.anchor_first:
+        # An EKF linearises once: the loose priors of anchor_first (yaw 0.5 rad)
+        # made it diverge in yaw on some flights (survey seed 4: online 2.3 -> 4.5 m);
+        # the filter starts at the window's last fix with the fitted prior instead.
+        cfg = replace(cfg, init=replace(cfg.init, anchor_first=False))
     with_baro = any(isinstance(m, BaroAltitude) for m in stream.measurements)
     run = _Run(cfg, with_baro)
     meas = sorted(stream.measurements, key=lambda m: (arrival_time(m), m.t))
