@@ -269,6 +269,8 @@ class StateTimeline:
         for c in (j - 1, j):
             if 0 <= c < len(self.times) and abs(self.times[c] - t) <= tol:
                 return self.chain[c], upd
+        old = self.times[-1] - self.cfg.horizon
+        self.ghosts = {g: tg for g, tg in self.ghosts.items() if tg >= old}  # bounded: recent ghosts only
         for g, tg in self.ghosts.items():
             if abs(tg - t) <= tol:
                 return g, upd
