@@ -119,15 +119,6 @@ def write_outputs(flight: Flight, outcomes: dict[EstimatorMode, ModeOutcome], ou
     return written
 
 
-def _nees(traj: Trajectory | None, gt: Trajectory | None) -> float | None:
-    if traj is None or gt is None or traj.cov_p is None:
-        return None
-    inside = (traj.t >= gt.t[0] - 1e-6) & (traj.t <= gt.t[-1] + 1e-6)
-    e = traj.p[inside] - gt.interpolate(np.clip(traj.t[inside], gt.t[0], gt.t[-1])).p
-    c = traj.cov_p[inside]
-    return float(np.mean(np.einsum("ni,ni->n", e, np.linalg.solve(c, e[..., None])[..., 0])))
-
-
 def _summary(rep: EvalReport | None) -> dict | None:
     return None if rep is None else rep.to_dict()
 
@@ -152,7 +143,7 @@ def metrics_dict(outcomes: dict[EstimatorMode, ModeOutcome]) -> dict:
     return out
 
 
-def comparison_table(outcomes: dict[EstimatorMode, ModeOutcome], gt: Trajectory | None = None) -> str:
+def comparison_table(outcomes: dict[EstimatorMode, ModeOutcome]) -> str:
     """Plain-text comparison of the modes (RMSE = SatLoc's MLE; success = share of length under 25 m)."""
     head = (f"{'mode':<10} {'final RMSE':>10} {'final max':>9} {'online RMSE':>11} {'online max':>10} "
             f"{'success':>7} {'NEES':>6} {'states':>6} {'upd ms':>6} {'time s':>6}")
@@ -164,8 +155,9 @@ def comparison_table(outcomes: dict[EstimatorMode, ModeOutcome], gt: Trajectory 
     for mode, oc in outcomes.items():
         fr, orp = oc.final_report, oc.online_report
         st = oc.result.stats
-        nees = _nees(oc.result.online if oc.result.online is not None else oc.result.final, gt)
-        succ = (orp or fr).success_rate * 100 if (orp or fr) is not None else None
+        rep = orp or fr  # the online estimate where the mode has one
+        succ = rep.success_rate * 100 if rep is not None else None
+        nees = rep.nees.mean if rep is not None and rep.nees is not None else None
         lines.append(
             f"{mode.value:<10} {f(fr.raw.rmse if fr else None, 10)} {f(fr.raw.max if fr else None, 9)} "
             f"{f(orp.raw.rmse if orp else None, 11)} {f(orp.raw.max if orp else None, 10)} {f(succ, 6, 1)}% "

@@ -81,7 +81,7 @@ def run_and_report(flight, opts: RunOptions, out: Path, rerun_path: str | None) 
         outcomes = run_flight(flight, opts, progress=lambda _m: bar.update(1))
     written = write_outputs(flight, outcomes, out)
     gt = groundtruth_trajectory(flight)
-    print(comparison_table(outcomes, gt))
+    print(comparison_table(outcomes))
     if rerun_path is not None:
         from vgnav.viz.rerun_log import log_comparison
 
