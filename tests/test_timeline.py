@@ -259,3 +259,15 @@ def test_split_updates_are_accepted_by_isam2():
     for k in range(len(tl.chain) - 1):
         np.testing.assert_allclose(be.estimate(tl.chain[k]).nav.pose().translation(), 0.0, atol=1e-6)
     np.testing.assert_allclose(be.estimate(i).nav.velocity(), 0.0, atol=1e-6)
+
+
+def test_predict_at_integrates_from_the_preceding_state():
+    """Constant velocity 3 m/s east, stationary-level IMU: p(t) = 3 t from any state before t."""
+    tl, _, _ = _started()
+    est = _fixed_estimate(v=(3.0, 0.0, 0.0))  # every state at the origin with 3 m/s east
+    nav = tl.predict_at(0.35, est)  # preceding state is the keyframe at 0.2 s
+    np.testing.assert_allclose(nav.pose().translation(), [3.0 * 0.15, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(nav.velocity(), [3.0, 0.0, 0.0], atol=1e-9)
+    assert tl.predict_at(0.4, est).pose().translation() == pytest.approx([0.0, 0.0, 0.0])  # on a state
+    assert tl.predict_at(-0.1, est) is None
+    assert tl.predict_at(tl.imu_end + 1.0, est) is None

@@ -9,7 +9,6 @@ estimate as known when it was the newest state, before any later data.
 
 from __future__ import annotations
 
-import bisect
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -216,25 +215,13 @@ class _Run:
         dt = 1.0 / tl.cfg.keyframe_rate_hz
         return t0 + round((t - t0) / dt) * dt
 
-    def _predict_position(self, t: float) -> np.ndarray | None:
-        tl = self.timeline
-        j = bisect.bisect_right(tl.times, t) - 1
-        if j < 0 or t > tl.imu_end + 1e-9:
-            return None
-        s = tl.chain[j]
-        est = self.estimate(s)
-        ts = tl.state_time[s]
-        if t - ts < 1e-9:
-            return est.nav.pose().translation()
-        pim = tl.preintegrate(ts, t, est.bias)
-        return pim.predict(est.nav, est.bias).pose().translation()
-
     def _shift_forward(self, m: PositionFix) -> PositionFix | None:
-        p_cap = self._predict_position(m.t)
-        p_arr = self._predict_position(arrival_time(m))
-        if p_cap is None or p_arr is None:
+        nav_cap = self.timeline.predict_at(m.t, self.estimate)
+        nav_arr = self.timeline.predict_at(arrival_time(m), self.estimate)
+        if nav_cap is None or nav_arr is None:
             return None
-        return replace(m, p_world=np.asarray(m.p_world) + (p_arr - p_cap), t=arrival_time(m))
+        shift = nav_arr.pose().translation() - nav_cap.pose().translation()
+        return replace(m, p_world=np.asarray(m.p_world) + shift, t=arrival_time(m))
 
     # -- end ----------------------------------------------------------------
     def finish(self) -> tuple[list[float], list[StateEstimate], list[np.ndarray | None] | None]:

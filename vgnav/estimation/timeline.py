@@ -255,6 +255,21 @@ class StateTimeline:
             self.next_keyframe = self._t_start + self._n_keyframe * dt
         return upd
 
+    def predict_at(self, t: float, estimate: EstimateFn) -> gtsam.NavState | None:
+        """IMU prediction of the body state at ``t`` from the chain state at or before it.
+
+        None when ``t`` precedes the first state or the buffered IMU does not reach it.
+        """
+        j = bisect.bisect_right(self.times, t) - 1
+        if j < 0 or t > self.imu_end + 1e-9:
+            return None
+        s = self.chain[j]
+        est = estimate(s)
+        ts = self.state_time[s]
+        if t - ts < 1e-9:
+            return est.nav
+        return self.preintegrate(ts, t, est.bias).predict(est.nav, est.bias)
+
     def state_at(self, t: float, estimate: EstimateFn) -> tuple[int | None, GraphUpdate]:
         """The state at time ``t``, creating it if needed.
 
