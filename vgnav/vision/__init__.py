@@ -1,0 +1,1 @@
+"""Camera models, rendering and vision front-ends."""
