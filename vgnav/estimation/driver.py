@@ -9,6 +9,8 @@ estimate as known when it was the newest state, before any later data.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -25,6 +27,7 @@ from vgnav.estimation.backends import (
 )
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
 from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
+from vgnav.estimation.frontend import FrameFrontend, NavPrediction
 from vgnav.estimation.initialize import try_initialize
 from vgnav.estimation.measurements import (
     BaroAltitude,
@@ -254,13 +257,31 @@ class _Run:
         return [times[k] for k in keep], [final[idx[k]] for k in keep], covs
 
 
-def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=None) -> RunResult:
+def _prediction(run: _Run, t: float, with_cov: bool) -> NavPrediction | None:
+    """The IMU prediction at t from the current estimate (None if the IMU does not reach t yet)."""
+    tl = run.timeline
+    nav = tl.predict_at(t, run.estimate)
+    if nav is None:
+        return None
+    cov = None
+    if with_cov:
+        j = max(0, min(len(tl.times) - 1, int(np.searchsorted(tl.times, t, side="right")) - 1))
+        cov = run.backend.position_covariance(tl.chain[j])
+    return NavPrediction(t=float(t), world_T_body=nav.pose().matrix(), v_world=np.asarray(nav.velocity()),
+                         cov_p=cov)
+
+
+def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=None,
+                  frontends: tuple[FrameFrontend, ...] = ()) -> RunResult:
     """Run one estimator over a stream in arrival order.
 
     Args:
         stream: IMU arrays and other measurements.
         cfg: estimator options (``cfg.mode`` picks the back-end).
         progress: optional callable(fraction) for progress reporting.
+        frontends: image front-ends in the loop: each frame is processed at its
+            capture time with the causal prediction, and the measurements it
+            returns join the queue at their arrival times.
 
     Returns:
         RunResult with the final and (online modes) online trajectories.
@@ -273,7 +294,12 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
         cfg = replace(cfg, init=replace(cfg.init, anchor_first=False))
     with_baro = any(isinstance(m, BaroAltitude) for m in stream.measurements)
     run = _Run(cfg, with_baro)
-    meas = sorted(stream.measurements, key=lambda m: (arrival_time(m), m.t))
+    seq = itertools.count()
+    # Queue of (arrival, capture, seq, measurement or (frontend, frame index)).
+    queue: list = [(arrival_time(m), m.t, next(seq), m) for m in stream.measurements]
+    for fe in frontends:
+        queue += [(float(t), float(t), next(seq), (fe, k)) for k, t in enumerate(np.asarray(fe.frame_times, float))]
+    heapq.heapify(queue)
     imu_t, gyro, accel = (np.asarray(stream.imu_t, float), np.asarray(stream.imu_gyro, float),
                           np.asarray(stream.imu_accel, float))
     if imu_t.size < 2:
@@ -309,12 +335,23 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
                 still.append(m)
         run.pending = still
 
-    n_total = len(meas)
-    for n, m in enumerate(meas):
-        a = arrival_time(m)
+    n_total = len(queue)
+    n = 0
+    while queue:
+        a, _, _, m = heapq.heappop(queue)
+        n += 1
         if started and a > tl.times[-1]:
             run.record_online()
         feed_until(a)
+        if isinstance(m, tuple):
+            fe, k = m
+            k_next = int(np.searchsorted(imu_t, a, side="left"))
+            if k_next < imu_t.size:
+                feed_until(imu_t[k_next])  # the prediction needs the IMU sample covering the frame
+            pred = _prediction(run, a, fe.wants_covariance) if started else None
+            for out in fe.process(k, pred):
+                heapq.heappush(queue, (max(arrival_time(out), a), out.t, next(seq), out))
+            continue
         if not started:
             if isinstance(m, PositionFix):
                 fixes_seen.append(m)
