@@ -30,6 +30,8 @@ MODE_COLORS = {
     "isam2": (255, 127, 14),
     "fixed-lag": (44, 160, 44),
     "filter": (214, 39, 40),
+    "val-ekf": (148, 103, 189),
+    "satloc-kf": (140, 86, 75),
 }
 AXES = ("east", "north", "up")
 
@@ -76,25 +78,36 @@ def _ellipsoids(cov: np.ndarray, k: float = 3.0) -> tuple[np.ndarray, np.ndarray
     return k * np.sqrt(np.maximum(w, 0.0)), Rotation.from_matrix(V).as_quat()
 
 
-def log_comparison(path: str | Path, gt: Trajectory | None, results: dict[str, tuple[Trajectory, Trajectory | None]],
-                   *, ellipsoid_every: int = 10, application_id: str = "vgnav") -> Path:
-    """Write an ``.rrd`` comparing estimators with ground truth.
-
-    Args:
-        path: output file.
-        gt: ground truth (None: trajectories only).
-        results: mode name -> (final trajectory, online trajectory or None).
-        ellipsoid_every: log a covariance ellipsoid every this many states.
-        application_id: Rerun application id.
-
-    Returns:
-        The written path.
-    """
+def open_recording(path: str | Path, *, application_id: str = "vgnav",
+                   default_blueprint: rrb.Blueprint | None = None) -> rr.RecordingStream:
+    """A recording streaming to ``path`` (ENU world axes logged); close it with :func:`close_recording`."""
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream(application_id)
-    rec.save(str(out), default_blueprint=blueprint())
+    rec.save(str(out), default_blueprint=default_blueprint or blueprint())
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # ENU
+    return rec
+
+
+def close_recording(rec: rr.RecordingStream) -> None:
+    """Flush and close (the file is complete afterwards)."""
+    rec.flush()
+    rec.disconnect()
+
+
+def log_series(rec: rr.RecordingStream, path: str, t: np.ndarray, y: np.ndarray, *, name: str | None = None,
+               color=None) -> None:
+    """A named scalar time series (NaN samples skipped)."""
+    if name is not None or color is not None:
+        rec.log(path, rr.SeriesLines(colors=None if color is None else [color],
+                                     names=None if name is None else [name]), static=True)
+    _series(rec, path, np.asarray(t, float), np.asarray(y, float))
+
+
+def log_trajectories(rec: rr.RecordingStream, gt: Trajectory | None,
+                     results: dict[str, tuple[Trajectory, Trajectory | None]], *, ellipsoid_every: int = 10,
+                     sigmas: tuple[float, ...] = (3.0,)) -> None:
+    """Trajectories, covariance ellipsoids, error norms and per-axis error with ±k·σ bounds (k in ``sigmas``)."""
     if gt is not None:
         rec.log("world/groundtruth/path", rr.LineStrips3D([gt.p], colors=[(120, 120, 120)]), static=True)
         rec.send_columns("world/groundtruth/position", indexes=[rr.TimeColumn("time", duration=gt.t)],
@@ -127,8 +140,27 @@ def log_comparison(path: str | Path, gt: Trajectory | None, results: dict[str, t
             for a, name in enumerate(AXES):
                 base = f"bounds/{mode}/{name}"
                 _series(rec, f"{base}/error", t, e[:, a])
-                _series(rec, f"{base}/plus3sigma", t, 3 * sd[:, a])
-                _series(rec, f"{base}/minus3sigma", t, -3 * sd[:, a])
-    rec.flush()
-    rec.disconnect()
-    return out
+                for k in sigmas:
+                    tag = f"{k:g}sigma"
+                    _series(rec, f"{base}/plus{tag}", t, k * sd[:, a])
+                    _series(rec, f"{base}/minus{tag}", t, -k * sd[:, a])
+
+
+def log_comparison(path: str | Path, gt: Trajectory | None, results: dict[str, tuple[Trajectory, Trajectory | None]],
+                   *, ellipsoid_every: int = 10, application_id: str = "vgnav") -> Path:
+    """Write an ``.rrd`` comparing estimators with ground truth.
+
+    Args:
+        path: output file.
+        gt: ground truth (None: trajectories only).
+        results: mode name -> (final trajectory, online trajectory or None).
+        ellipsoid_every: log a covariance ellipsoid every this many states.
+        application_id: Rerun application id.
+
+    Returns:
+        The written path.
+    """
+    rec = open_recording(path, application_id=application_id)
+    log_trajectories(rec, gt, results, ellipsoid_every=ellipsoid_every)
+    close_recording(rec)
+    return Path(path)
