@@ -10,6 +10,7 @@ from vgnav.flight import ns_to_s
 from vgnav.geo import LocalFrame
 from vgnav.landmarks import afrc_helipad_centre, landmarks_enu
 from vgnav.sim import Scenario, SimConfig, build_truth, simulate
+from vgnav.sim.scenarios import LANDING
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +58,7 @@ def test_landing_follows_a_9_degree_glideslope(landing):
     p, v = landing.groundtruth.p, landing.groundtruth.v
     d = np.hypot(p[:, 0], p[:, 1])
     far = d > 40.0
-    elevation = np.degrees(np.arctan2(p[far, 2], d[far]))  # seen from the pad centre
+    elevation = np.degrees(np.arctan2(p[far, 2] - LANDING.rest_height, d[far]))  # from the pad centre at gear height
     np.testing.assert_allclose(elevation, 9.0, atol=0.05)
     speed_h = np.hypot(v[:, 0], v[:, 1])
     moving = far & (speed_h > 0.5)
@@ -70,9 +71,9 @@ def test_landing_ends_at_rest_on_the_pad(landing):
     t = _t(landing)
     gt = landing.groundtruth
     rest = t >= 159.0
-    np.testing.assert_allclose(gt.p[rest], 0.0, atol=1e-6)
+    np.testing.assert_allclose(gt.p[rest], np.tile([0.0, 0.0, LANDING.rest_height], (int(rest.sum()), 1)), atol=1e-6)
     np.testing.assert_allclose(gt.v[rest], 0.0, atol=1e-6)
-    assert gt.p[:, 2].min() > -1e-6  # never below the pad
+    assert gt.p[:, 2].min() > LANDING.rest_height - 1e-6  # never below standing height
     # The final part is a hover and a vertical descent: no horizontal motion in the last 6 s.
     final = t >= 154.0
     assert np.abs(gt.p[final, :2]).max() < 1e-6
@@ -104,7 +105,7 @@ def test_landing_duration_cut_or_extended():
     tq = np.linspace(0.0, 60.0, 121)
     np.testing.assert_allclose(short.sample(tq).p_W, full.sample(tq).p_W, atol=1e-9)
     end = long_.sample(np.linspace(159.0, 200.0, 50))
-    np.testing.assert_allclose(end.p_W, 0.0, atol=1e-6)
+    np.testing.assert_allclose(end.p_W - [0.0, 0.0, LANDING.rest_height], 0.0, atol=1e-6)
 
 
 def test_survey_envelope(survey):

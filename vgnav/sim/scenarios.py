@@ -88,6 +88,9 @@ class LandingGeometry:
         t_decel: slow-down ramp [s] (ends at rest over the pad).
         t_hover_pad: hover over the pad before the vertical descent [s].
         t_descent: vertical descent [s]. t_rest: rest on the pad at the end [s].
+        rest_height: height of the body origin (centre of mass) above the pad when
+            standing on it [m] (landing gear; the Alta8 camera hangs 0.43 m below the
+            CoM, so 0 would put it under the ground). The whole path is raised by it.
         nominal_duration: total of the phases [s]; the cruise fills what is left.
     """
 
@@ -102,6 +105,7 @@ class LandingGeometry:
     t_hover_pad: float = 1.0
     t_descent: float = 3.5
     t_rest: float = 1.5
+    rest_height: float = 0.5
     nominal_duration: float = 160.0
 
     @property
@@ -153,6 +157,7 @@ def _landing_design(geo: LandingGeometry, t: np.ndarray) -> tuple[np.ndarray, np
     tan_g = math.tan(math.radians(geo.glideslope_deg))
     height = d * tan_g + geo.hover_height * (1.0 - smootherstep(d / geo.flare_distance))
     height -= geo.hover_height * _ramp(t, t_desc, geo.t_descent)
+    height += geo.rest_height
     az = math.radians(geo.approach_azimuth_deg)
     p = np.column_stack([d * math.cos(az), d * math.sin(az), height])
     return p, np.full(t.shape, geo.heading)

@@ -105,11 +105,33 @@ def _check_pose(world_T_cam: np.ndarray) -> np.ndarray:
     return T
 
 
-def _sky(camera: PinholeCamera, dz: np.ndarray, sky_bgr) -> np.ndarray:
-    """Sky colour, slightly darker toward the zenith (dz = world-up component of the ray)."""
-    base = np.asarray(sky_bgr, np.float32)
-    shade = np.clip(1.0 - 0.25 * np.clip(dz, 0.0, 1.0), 0.7, 1.0)[..., None]
-    return (base * shade).astype(np.uint8)
+def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(r0, r1, c0, c1) of the True cells, or None."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask[rows[0]:rows[-1] + 1].any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def _layer_window(layer: GroundTexture, camera: PinholeCamera, T: np.ndarray, box: tuple[int, int, int, int]
+                  ) -> tuple[int, int, int, int] | None:
+    """Image window that can show ``layer`` (within ``box``), from its projected corners."""
+    e0, e1, n0, n1 = layer.extent_en
+    corners = np.array([[e0, n0], [e1, n0], [e0, n1], [e1, n1]], float)
+    p = np.column_stack([corners, np.full(4, layer.height)])
+    p_cam = (p - T[:3, 3]) @ T[:3, :3]
+    if np.any(p_cam[:, 2] <= camera.near):
+        return box  # the layer reaches behind the camera: no cheap bound
+    xn = p_cam[:, :2] / p_cam[:, 2:3]
+    u = camera.fx * xn[:, 0] + camera.cx
+    v = camera.fy * xn[:, 1] + camera.cy
+    pad = 0.05 * max(camera.width, camera.height) + 2.0 if camera.has_distortion else 2.0
+    r0, r1 = max(box[0], int(np.floor(v.min() - pad))), min(box[1], int(np.ceil(v.max() + pad)) + 1)
+    c0, c1 = max(box[2], int(np.floor(u.min() - pad))), min(box[3], int(np.ceil(u.max() + pad)) + 1)
+    if r0 >= r1 or c0 >= c1:
+        return None
+    return r0, r1, c0, c1
 
 
 def render_ground(layers: Sequence[GroundTexture], camera: PinholeCamera, world_T_cam: np.ndarray, *,
@@ -120,7 +142,7 @@ def render_ground(layers: Sequence[GroundTexture], camera: PinholeCamera, world_
         layers: textures, painted in order (later over earlier).
         camera: intrinsics (distortion included) and culling planes.
         world_T_cam: (4, 4) camera pose in the world (OpenCV camera axes).
-        sky_bgr: colour where the ray misses the ground.
+        sky_bgr: colour where the ray misses the ground (or meets it beyond ``far``).
         background_bgr: colour of ground outside every layer (default: the first
             layer's mean colour).
 
@@ -130,51 +152,69 @@ def render_ground(layers: Sequence[GroundTexture], camera: PinholeCamera, world_
     if not layers:
         raise VgnavError("render_ground needs at least one ground texture")
     T = _check_pose(world_T_cam)
-    R, c = T[:3, :3].astype(np.float32), T[:3, 3]
+    R, c = T[:3, :3], T[:3, 3]
     xn, yn = pixel_rays(camera)
-    # World direction of each pixel's ray (camera z component = 1).
-    dx = R[0, 0] * xn + R[0, 1] * yn + R[0, 2]
-    dy = R[1, 0] * xn + R[1, 1] * yn + R[1, 2]
-    dz = R[2, 0] * xn + R[2, 1] * yn + R[2, 2]
-    norm = np.sqrt(dx * dx + dy * dy + dz * dz)
-    out = _sky(camera, dz / norm, sky_bgr)
+    out = np.empty((camera.height, camera.width, 3), np.uint8)
+    out[:] = np.asarray(sky_bgr, np.uint8)
+    # World up-component of each pixel's ray (camera z component = 1).
+    dz = np.float32(R[2, 0]) * xn + np.float32(R[2, 1]) * yn + np.float32(R[2, 2])
     if background_bgr is None:
         background_bgr = layers[0].mean_bgr
     sqrt_f = math.sqrt(camera.fx * camera.fy)
+    cache: dict[float, tuple] = {}
     for li, layer in enumerate(layers):
-        h_rel = np.float32(layer.height - c[2])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            depth = h_rel / dz                  # camera-z distance to the plane [m]
-        hits = np.isfinite(depth) & (depth >= camera.near) & (depth <= camera.far)
-        if not hits.any():
+        h_rel = float(layer.height - c[2])
+        if h_rel not in cache:
+            if h_rel == 0.0:
+                cache[h_rel] = None
+            else:
+                # depth = h_rel / dz in [near, far]  <=>  dz between h_rel/near and h_rel/far
+                lo, hi = sorted((h_rel / camera.near, h_rel / camera.far))
+                hits = (dz >= np.float32(lo)) & (dz <= np.float32(hi))
+                cache[h_rel] = (hits, _bbox(hits))
+        entry = cache[h_rel]
+        if entry is None or entry[1] is None:
             continue
-        E = np.float32(c[0]) + depth * dx
-        N = np.float32(c[1]) + depth * dy
+        hits, box = entry
+        if li == 0:
+            np.copyto(out, np.asarray(background_bgr, np.float32).astype(np.uint8), where=hits[..., None])
+        win = _layer_window(layer, camera, T, box)
+        if win is None:
+            continue
+        r0, r1, c0, c1 = win
+        sl = (slice(r0, r1), slice(c0, c1))
+        dzw = dz[sl]
+        depth = np.float32(h_rel) / dzw
+        x, y = xn[sl], yn[sl]
+        E = np.float32(c[0]) + depth * (np.float32(R[0, 0]) * x + np.float32(R[0, 1]) * y + np.float32(R[0, 2]))
+        N = np.float32(c[1]) + depth * (np.float32(R[1, 0]) * x + np.float32(R[1, 1]) * y + np.float32(R[1, 2]))
         col, row = layer.en_to_pixel(E, N)
         th, tw = layer.image.shape[:2]
-        inside = hits & (col >= -0.5) & (col <= tw - 0.5) & (row >= -0.5) & (row <= th - 0.5)
-        if li == 0:
-            ground = hits & ~inside
-            out[ground] = np.asarray(background_bgr, np.float32).astype(np.uint8)
-        if not inside.any():
+        inside = hits[sl] & (col >= -0.5) & (col <= tw - 0.5) & (row >= -0.5) & (row <= th - 0.5)
+        sub = _bbox(inside)
+        if sub is None:
             continue
-        # Texels per pixel: sqrt(footprint area)/gsd, area = h^2 / (fx fy |dz|^3) (dz with camera z = 1).
+        # Texels per pixel: sqrt(footprint area)/gsd, area = h^2 / (fx fy |dz|^3): one log2 per pixel.
+        k = math.log2(abs(h_rel) / (layer.gsd * sqrt_f))
         with np.errstate(divide="ignore", invalid="ignore"):
-            scale = abs(float(h_rel)) / (layer.gsd * sqrt_f * np.abs(dz) ** 1.5)
-            level = np.clip(np.rint(np.log2(np.maximum(scale, 1.0))), 0, 12).astype(np.int8)
+            lvl = np.rint(np.float32(k) - np.float32(1.5) * np.log2(np.abs(dzw)))
+        level = np.clip(lvl, 0, 12).astype(np.int8)
         level[~inside] = -1
-        for L in np.unique(level[inside]):
+        present = np.flatnonzero(np.bincount(level[inside].ravel(), minlength=13))
+        for L in present:
             sel = level == L
-            rows = np.flatnonzero(sel.any(axis=1))
-            cols = np.flatnonzero(sel.any(axis=0))
-            r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+            b = _bbox(sel)
+            rs, cs = slice(b[0], b[1]), slice(b[2], b[3])
             tex = layer.mip(int(L))
-            f = layer.image.shape[1] / tex.shape[1] if int(L) > 0 else 1.0
-            mx = ((col[r0:r1, c0:c1] + 0.5) / f - 0.5).astype(np.float32)
-            my = ((row[r0:r1, c0:c1] + 0.5) / f - 0.5).astype(np.float32)
-            patch = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            m = sel[r0:r1, c0:c1]
-            out[r0:r1, c0:c1][m] = patch[m]
+            f = layer.image.shape[1] / tex.shape[1] if L > 0 else 1.0
+            if f == 1.0:
+                mx, my = col[rs, cs], row[rs, cs]
+            else:
+                mx, my = (col[rs, cs] + 0.5) / f - 0.5, (row[rs, cs] + 0.5) / f - 0.5
+            patch = cv2.remap(tex, mx.astype(np.float32, copy=False), my.astype(np.float32, copy=False),
+                              cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            dst = out[r0 + b[0]:r0 + b[1], c0 + b[2]:c0 + b[3]]
+            np.copyto(dst, patch, where=sel[rs, cs][..., None])
     return out
 
 
