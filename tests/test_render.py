@@ -93,3 +93,20 @@ def test_bad_texture_rejected():
         GroundTexture(np.zeros((4, 4), np.float32), 0, 0, 1.0)
     with pytest.raises(VgnavError):
         GroundTexture(np.zeros((4, 4), np.uint8), 0, 0, 0.0)
+
+
+@pytest.mark.parametrize("altitude", [60.0, 240.0])  # mip levels ~1 and ~3
+def test_mip_levels_keep_the_texture_registered(altitude):
+    # A bright 16x16-texel square seen from far enough that a reduced level is used:
+    # its rendered centroid must stay where the camera model projects its centre.
+    img = np.full((512, 512, 3), 30, np.uint8)
+    img[248:264, 248:264] = 255
+    tex = GroundTexture(img, -25.6, 25.6, 0.1)
+    cam = PinholeCamera.from_fov(320, 320, 40.0)
+    wTc = _pose([0.3, -0.2, altitude])
+    out = render_ground([tex], cam, wTc).astype(float)[..., 0] - 30.0
+    v, u = np.mgrid[0:320, 0:320]
+    w = np.clip(out, 0, None)
+    centroid = np.array([(u * w).sum() / w.sum(), (v * w).sum() / w.sum()])
+    uv, ok = project_world(cam, wTc, np.array([[0.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(centroid, uv[0], atol=0.1)

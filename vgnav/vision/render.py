@@ -207,10 +207,8 @@ def render_ground(layers: Sequence[GroundTexture], camera: PinholeCamera, world_
             rs, cs = slice(b[0], b[1]), slice(b[2], b[3])
             tex = layer.mip(int(L))
             f = layer.image.shape[1] / tex.shape[1] if L > 0 else 1.0
-            if f == 1.0:
-                mx, my = col[rs, cs], row[rs, cs]
-            else:
-                mx, my = (col[rs, cs] + 0.5) / f - 0.5, (row[rs, cs] + 0.5) / f - 0.5
+            # cv2.pyrDown puts texel i of level L at level-0 coordinate 2**L * i.
+            mx, my = (col[rs, cs], row[rs, cs]) if f == 1.0 else (col[rs, cs] / f, row[rs, cs] / f)
             patch = cv2.remap(tex, mx.astype(np.float32, copy=False), my.astype(np.float32, copy=False),
                               cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             dst = out[r0 + b[0]:r0 + b[1], c0 + b[2]:c0 + b[3]]

@@ -1,0 +1,735 @@
+"""Landmark front-end: predicted landmark pixels, windowed detection, gated optimal matching.
+
+One call per frame (the VAL paper's "Compute Predicted Landing Lights" and
+"Estimate Detected Landing Lights" blocks, its Figs. 11 and 18-21):
+
+1. **Predict.** Every known landmark (ENU world points) is projected with the
+   filter's predicted ``world_T_cam`` by :func:`vgnav.vision.render.project_world`;
+   landmarks outside the frustum (near/far planes, image bounds inset by
+   ``cull_margin_px``) are culled.
+2. **Detect** only in square windows around the predictions (that is what makes
+   it fast). Overlapping windows are first merged into one rectangle, and a
+   detection is kept only inside its own (un-padded) rectangle, so no pixel is
+   searched twice and no detection is counted twice.
+
+   * ``Detector.HARRIS`` (day), for painted-marking corners and cone blobs alike:
+     Harris corners (local maxima of ``cv2.cornerHarris`` above ``quality`` x the
+     window's strongest and above the response of an ideal 90-degree corner of
+     contrast ``min_contrast``), refined by ``cv2.cornerSubPix`` in a window kept
+     clear of neighbouring candidates; and blob centres (bright or dark): extrema of
+     a difference of Gaussians at the scale each landmark should have
+     (``blob_size_m`` at its predicted depth), above an ideal-disc floor and
+     ``blob_snr`` robust sigmas of the window's texture, edge responses rejected
+     (Hessian ratio), located by a quadratic fit of the DoG peak, and kept only where
+     the image is roughly point-symmetric about them. Reconciliation: Harris points
+     on the rim of a large round blob are that blob (dropped); a non-round blob with
+     a corner 2-3.5 sigma away is the inside of a painted corner or dash (dropped,
+     the corner stays); whatever remains closer than ``min_distance_px`` to a blob
+     is merged into the blob.
+   * ``Detector.BLOBS`` (night): pixels brighter than ``max(night_threshold,
+     window median + min_contrast)``, 8-connected components, centroid weighted by
+     intensity above the window median.
+   * ``Detector.HOUGH`` (night, the paper's references): ``cv2.HoughCircles``
+     (gradient method) with radii about the expected blob size, centres refined by
+     the same weighted centroid.
+3. **Match** predicted to detected by the optimal bipartite assignment
+   (``scipy.optimize.linear_sum_assignment``) on pixel distances with the radial
+   gate Δp_r (``gate_px``): pairs farther apart than the gate are excluded before
+   the solve (so they cannot distort it) and never reported; each landmark gets at
+   most one detection and each detection at most one landmark. Among gated pairs the
+   assignment maximises the number of matches first, then minimises the summed
+   distance. Optionally (``shift_consensus``, off by default = the paper) the image
+   shift common to all predictions is estimated first and the shifted predictions
+   are assigned with a tighter gate, which keeps clutter near a landmark from
+   stealing its match when the predicted pose is off by more than the clutter's
+   distance.
+
+Pixel sizes. ``gate_px``, ``window_px``, ``shift_tolerance_px`` and ``max_blob_sigma_px`` are given for
+an image ``reference_width`` (1024 px) wide and are multiplied by
+``width / reference_width`` for the actual camera: at the same field of view a
+pose error moves a landmark by a number of pixels proportional to the focal
+length, i.e. to the width, so the paper's 4096 x 2160 camera gets 4x (gate 12 px at
+1024 -> 48 px at 4096). ``max_blob_area_px`` scales with the square of that
+factor. ``min_distance_px``, ``cull_margin_px``, ``subpix_half_px``,
+``min_blob_sigma_px`` and the Harris aperture are in actual pixels (they describe
+the detector, not the pose uncertainty). Blob scales follow from ``blob_size_m``
+and the predicted depth, so they are resolution-independent by construction.
+
+All pixel coordinates are distorted pixels of the real image, OpenCV convention
+(the centre of the top-left pixel is (0, 0)).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import Enum
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from vgnav.errors import VgnavError
+from vgnav.vision.camera import PinholeCamera
+from vgnav.vision.render import project_world
+
+__all__ = ["Detector", "LandmarkFrontendConfig", "FrontendTimings", "FrameMatches",
+           "LandmarkFrontend", "match_gated", "consensus_shift", "REFERENCE_WIDTH_PX"]
+
+REFERENCE_WIDTH_PX = 1024
+_DOG_K = 1.6                      # outer/inner sigma of the difference of Gaussians
+# DoG value at the centre of a disc of radius sqrt(2) sigma, per grey level of contrast:
+# G_s * disc at the centre = c (1 - exp(-r^2 / 2 s^2)).
+_DOG_GAIN = math.exp(-1.0 / _DOG_K ** 2) - math.exp(-1.0)
+_DISC_ROUNDNESS = 0.15           # largest 45-degree non-circularity of a round blob (discs ~0.02)
+_RIM_MIN_SIGMA = 2.0             # round blobs this large (sigma [px]) have Harris points on their rim
+_EDGE_RATIO = 10.0                # SIFT's principal-curvature ratio limit for blob extrema
+_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.005)
+
+
+class Detector(Enum):
+    """Detector run in the search windows."""
+
+    HARRIS = "harris"   # day: Harris corners + DoG blob centres
+    BLOBS = "blobs"     # night: bright blobs by threshold + connected components
+    HOUGH = "hough"     # night: Hough circles
+
+
+@dataclass(frozen=True)
+class LandmarkFrontendConfig:
+    """Options of :class:`LandmarkFrontend` (pixel sizes: see the module docstring).
+
+    Attributes:
+        detector: which detector runs in the windows.
+        gate_px: radial gate Δp_r at ``reference_width`` [px]; pairs farther apart are pruned.
+        window_px: side of the square search window around each prediction at
+            ``reference_width`` [px]; at least ``2 * gate_px``.
+        min_distance_px: non-maximum suppression radius [actual px].
+        reference_width: image width the scaled pixel sizes refer to [px].
+        cull_margin_px: predictions must lie this far inside the image [actual px];
+            negative values keep predictions up to that far outside.
+        harris_block, harris_ksize, harris_k: ``cv2.cornerHarris`` block size,
+            Sobel aperture and k.
+        quality: Harris threshold relative to the window's strongest response, in [0, 1).
+        min_contrast: weakest feature contrast accepted [grey levels]: the Harris
+            floor is an ideal 90-degree corner of this contrast, the DoG floor an
+            ideal disc, the night threshold at least the window median plus this.
+        subpix: refine positions (cornerSubPix, quadratic DoG peak, centroid for Hough).
+        subpix_half_px: cornerSubPix half window for Harris corners [actual px].
+        blob_centres: with HARRIS, also detect blob centres.
+        blob_size_m: expected landmark blob diameter on the ground [m] (cones,
+            lights); with the predicted depth it sets the blob scale.
+        min_blob_sigma_px: smallest DoG sigma [actual px].
+        max_blob_sigma_px: largest DoG sigma at ``reference_width`` [px].
+        night_threshold: absolute brightness threshold of BLOBS [grey levels].
+        max_blob_area_px: largest night blob at ``reference_width`` [px^2].
+        hough_canny: upper Canny threshold of ``cv2.HoughCircles``.
+        hough_votes: accumulator threshold of ``cv2.HoughCircles``.
+        max_per_window: most candidates of one kind kept per merged window (strongest).
+        max_blob_asymmetry: largest point-asymmetry of a DoG blob (0 = symmetric about
+            its centre, ~1 = noise or a disc beside a line, >1.15 inside a right-angled
+            corner); rejects DoG extrema inside painted corners.
+        blob_snr: a DoG blob must also exceed this many robust standard deviations
+            (1.4826 MAD) of the window's DoG response, so ground texture is not a blob.
+        shift_consensus: before the assignment, estimate the image shift common to the
+            predictions (a pose error moves distant landmarks nearly alike) as the one
+            most pairs agree on, and assign the shifted predictions with the tighter
+            ``shift_tolerance_px`` gate (pairs must still lie within ``gate_px``). Off =
+            the paper's matching.
+        shift_tolerance_px: gate about the shifted predictions, at ``reference_width`` [px].
+        shift_min_support: landmarks that must agree on a shift before it is used.
+    """
+
+    detector: Detector = Detector.HARRIS
+    gate_px: float = 12.0
+    window_px: float = 32.0
+    min_distance_px: float = 3.0
+    reference_width: int = REFERENCE_WIDTH_PX
+    cull_margin_px: float = 0.0
+    harris_block: int = 3
+    harris_ksize: int = 3
+    harris_k: float = 0.04
+    quality: float = 0.02
+    min_contrast: float = 20.0
+    subpix: bool = True
+    subpix_half_px: int = 7
+    blob_centres: bool = True
+    blob_size_m: float = 0.5
+    min_blob_sigma_px: float = 1.0
+    max_blob_sigma_px: float = 8.0
+    night_threshold: float = 100.0
+    max_blob_area_px: float = 400.0
+    hough_canny: float = 60.0
+    hough_votes: float = 6.0
+    max_per_window: int = 64
+    max_blob_asymmetry: float = 1.1
+    blob_snr: float = 5.0
+    shift_consensus: bool = False
+    shift_tolerance_px: float = 3.0
+    shift_min_support: int = 3
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.detector, Detector):
+            raise VgnavError(f"landmark front-end: detector must be a Detector, got {self.detector!r}")
+        positive = {"gate_px": self.gate_px, "window_px": self.window_px,
+                    "min_distance_px": self.min_distance_px, "reference_width": self.reference_width,
+                    "harris_k": self.harris_k, "min_contrast": self.min_contrast,
+                    "blob_size_m": self.blob_size_m, "min_blob_sigma_px": self.min_blob_sigma_px,
+                    "max_blob_sigma_px": self.max_blob_sigma_px, "max_blob_area_px": self.max_blob_area_px,
+                    "hough_canny": self.hough_canny, "hough_votes": self.hough_votes,
+                    "max_per_window": self.max_per_window, "harris_block": self.harris_block,
+                    "subpix_half_px": self.subpix_half_px, "max_blob_asymmetry": self.max_blob_asymmetry,
+                    "blob_snr": self.blob_snr, "shift_tolerance_px": self.shift_tolerance_px}
+        for name, v in positive.items():
+            if not (math.isfinite(v) and v > 0):
+                raise VgnavError(f"landmark front-end: {name} must be positive, got {v}")
+        if self.window_px < 2.0 * self.gate_px:
+            raise VgnavError(f"landmark front-end: window_px ({self.window_px}) must be at least "
+                             f"2 * gate_px ({2 * self.gate_px}) so the window holds the whole gate")
+        if self.harris_ksize not in (1, 3, 5, 7):
+            raise VgnavError(f"landmark front-end: harris_ksize must be 1, 3, 5 or 7, got {self.harris_ksize}")
+        if not 0.0 <= self.quality < 1.0:
+            raise VgnavError(f"landmark front-end: quality must be in [0, 1), got {self.quality}")
+        if self.max_blob_sigma_px < self.min_blob_sigma_px:
+            raise VgnavError("landmark front-end: max_blob_sigma_px must be >= min_blob_sigma_px")
+        if not math.isfinite(self.cull_margin_px) or not math.isfinite(self.night_threshold):
+            raise VgnavError("landmark front-end: cull_margin_px and night_threshold must be finite")
+
+    def pixel_scale(self, width: int) -> float:
+        """Factor applied to the scaled pixel sizes for an image ``width`` px wide."""
+        return float(width) / float(self.reference_width)
+
+    def gate_for(self, width: int) -> float:
+        """Effective radial gate Δp_r [px] for an image ``width`` px wide."""
+        return self.gate_px * self.pixel_scale(width)
+
+
+@dataclass(frozen=True)
+class FrontendTimings:
+    """Wall time of each stage of one frame [s]."""
+
+    predict_s: float
+    detect_s: float
+    match_s: float
+
+    @property
+    def total_s(self) -> float:
+        return self.predict_s + self.detect_s + self.match_s
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class FrameMatches:
+    """Result of one frame. Arrays are read-only; pixels are distorted image pixels.
+
+    Attributes:
+        index: (M,) rows of the matched landmarks in the landmark table.
+        names: (M,) their names.
+        points_enu: (M, 3) their world (ENU) positions [m].
+        uv_predicted: (M, 2) their predicted pixels.
+        uv_detected: (M, 2) the detections assigned to them.
+        visible: (V,) rows of every landmark predicted inside the frustum.
+        uv_visible: (V, 2) their predicted pixels.
+        depth_visible: (V,) their predicted camera-z depth [m].
+        detections: (D, 2) every detection found in the windows.
+        windows: (K, 4) merged search rectangles, int [x0, y0, x1, y1) [px].
+        gate_px: the effective radial gate used [px].
+        image_shift_px: (2,) common shift applied to the predictions before the
+            assignment (zero unless ``shift_consensus`` found one) [px].
+        timings: per-stage wall times.
+    """
+
+    index: np.ndarray
+    names: tuple[str, ...]
+    points_enu: np.ndarray
+    uv_predicted: np.ndarray
+    uv_detected: np.ndarray
+    visible: np.ndarray
+    uv_visible: np.ndarray
+    depth_visible: np.ndarray
+    detections: np.ndarray
+    windows: np.ndarray
+    gate_px: float
+    image_shift_px: np.ndarray
+    timings: FrontendTimings
+
+    @property
+    def n_matched(self) -> int:
+        """Matched landmarks (what COPOSIT gets; needs >= 4)."""
+        return int(self.index.size)
+
+    @property
+    def n_visible(self) -> int:
+        return int(self.visible.size)
+
+    @property
+    def n_detections(self) -> int:
+        """All detections in the windows (the paper's Fig. 21 counts)."""
+        return int(self.detections.shape[0])
+
+    @property
+    def residual_px(self) -> np.ndarray:
+        """(M,) detected minus predicted distance [px]."""
+        return np.linalg.norm(self.uv_detected - self.uv_predicted, axis=1)
+
+
+def match_gated(pred_uv: np.ndarray, det_uv: np.ndarray, gate_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Optimal one-to-one assignment of predictions to detections within a radial gate.
+
+    Pairs farther apart than ``gate_px`` are excluded; among the rest the assignment
+    has the most pairs and, among those, the smallest summed pixel distance.
+
+    Args:
+        pred_uv: (N, 2) predicted pixels. det_uv: (M, 2) detected pixels.
+        gate_px: radial gate Δp_r [px].
+
+    Returns:
+        (rows into pred_uv, rows into det_uv) of the matched pairs, sorted by prediction.
+    """
+    P = np.asarray(pred_uv, float).reshape(-1, 2)
+    D = np.asarray(det_uv, float).reshape(-1, 2)
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    if P.shape[0] == 0 or D.shape[0] == 0:
+        return empty
+    dist = np.linalg.norm(P[:, None, :] - D[None, :, :], axis=2)
+    ok = dist <= gate_px
+    rows, cols = np.flatnonzero(ok.any(axis=1)), np.flatnonzero(ok.any(axis=0))
+    if rows.size == 0:
+        return empty
+    sub, sub_ok = dist[np.ix_(rows, cols)], ok[np.ix_(rows, cols)]
+    # One excluded pair costs more than any full set of admissible ones: cardinality first.
+    big = (min(sub.shape) + 1) * (gate_px + 1.0)
+    r, c = linear_sum_assignment(np.where(sub_ok, sub, big))
+    keep = sub_ok[r, c]
+    return rows[r[keep]].astype(np.int64), cols[c[keep]].astype(np.int64)
+
+
+def consensus_shift(pred_uv: np.ndarray, det_uv: np.ndarray, gate_px: float,
+                    tol_px: float) -> tuple[np.ndarray, int]:
+    """Image shift most predictions agree on: (shift (2,) [px], number of landmarks supporting it).
+
+    Every prediction-detection pair within ``gate_px`` proposes its displacement; a
+    proposal is supported by each prediction that has a detection within ``tol_px``
+    of itself shifted by it. The best-supported proposal (ties: smallest summed
+    residual) is refined to the mean displacement of its supporting pairs.
+    """
+    P = np.asarray(pred_uv, float).reshape(-1, 2)
+    D = np.asarray(det_uv, float).reshape(-1, 2)
+    if P.shape[0] == 0 or D.shape[0] == 0:
+        return np.zeros(2), 0
+    disp = D[None, :, :] - P[:, None, :]                       # (N, M, 2)
+    ok = np.linalg.norm(disp, axis=2) <= gate_px
+    props = disp[ok]                                           # (H, 2)
+    if props.shape[0] == 0:
+        return np.zeros(2), 0
+    # Residual of every landmark's best detection under every proposal: (H, N).
+    res = np.full((props.shape[0], P.shape[0]), np.inf)
+    for i in range(P.shape[0]):
+        cand = disp[i][ok[i]]
+        if cand.shape[0]:
+            res[:, i] = np.min(np.linalg.norm(cand[None, :, :] - props[:, None, :], axis=2), axis=1)
+    sup = res <= tol_px
+    n = sup.sum(axis=1)
+    cost = np.where(sup, res, 0.0).sum(axis=1)
+    best = int(np.lexsort((cost, -n))[0])
+    keep = sup[best]
+    # Refine: mean displacement of each supporting landmark's nearest pair.
+    chosen = [disp[i][ok[i]][np.argmin(np.linalg.norm(disp[i][ok[i]] - props[best], axis=1))]
+              for i in np.flatnonzero(keep)]
+    return np.mean(chosen, axis=0), int(n[best])
+
+
+@functools.lru_cache(maxsize=16)
+def _harris_unit_floor(block: int, ksize: int, k: float) -> float:
+    """Largest Harris response of an ideal 90-degree corner of unit contrast (float input)."""
+    img = np.zeros((40, 40), np.float32)
+    img[20:, 20:] = 1.0
+    return float(cv2.cornerHarris(img, block, ksize, k).max())
+
+
+def _asymmetry(win: np.ndarray, p: np.ndarray, half: int) -> float:
+    """Energy of (patch - patch rotated 180 deg about p) over twice the patch's variance energy.
+
+    0 for a point-symmetric patch, about 1 for unstructured noise, ~1.3-2 at a corner.
+    """
+    P = cv2.getRectSubPix(win, (2 * half + 1, 2 * half + 1), (float(p[0]), float(p[1])))
+    var = float(((P - P.mean()) ** 2).sum())
+    return float(((P - P[::-1, ::-1]) ** 2).sum()) / (2.0 * var) if var > 0 else 1.0
+
+
+def _noncircularity(win: np.ndarray, p: np.ndarray, half: int) -> float:
+    """Like :func:`_asymmetry` for a 45-degree rotation inside the inscribed disc: ~0 for a round blob."""
+    P = cv2.getRectSubPix(win, (2 * half + 1, 2 * half + 1), (float(p[0]), float(p[1])))
+    M = cv2.getRotationMatrix2D((float(half), float(half)), 45.0, 1.0)
+    Q = cv2.warpAffine(P, M, (2 * half + 1, 2 * half + 1), flags=cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE)
+    m = _disc_mask(half)
+    var = float(((P[m] - P[m].mean()) ** 2).sum())
+    return float(((P[m] - Q[m]) ** 2).sum()) / (2.0 * var) if var > 0 else 1.0
+
+
+@functools.lru_cache(maxsize=64)
+def _disc_mask(half: int) -> np.ndarray:
+    yy, xx = np.mgrid[-half:half + 1, -half:half + 1]
+    return (xx * xx + yy * yy) <= (half - 0.5) ** 2
+
+
+def _near_any(pts: np.ndarray, centres: np.ndarray, half: float) -> np.ndarray:
+    """(N,) True where a point lies within ``half`` (Chebyshev) of one of ``centres``."""
+    if pts.shape[0] == 0 or centres.shape[0] == 0:
+        return np.zeros(pts.shape[0], bool)
+    return np.any(np.max(np.abs(pts[:, None, :] - centres[None]), axis=2) <= half, axis=1)
+
+
+def _quantise_sigma(s: np.ndarray) -> np.ndarray:
+    """Round sigmas to the ladder 2^(k/2) so nearby landmarks share one DoG."""
+    return 2.0 ** (np.round(2.0 * np.log2(s)) / 2.0)
+
+
+def _greedy_nms(pts: np.ndarray, score: np.ndarray, radius: float) -> np.ndarray:
+    """Indices kept by greedy suppression (strongest first) within ``radius``."""
+    order = np.argsort(-score, kind="stable")
+    kept: list[int] = []
+    r2 = radius * radius
+    for i in order:
+        if not kept or np.min(np.sum((pts[kept] - pts[i]) ** 2, axis=1)) >= r2:
+            kept.append(int(i))
+    return np.asarray(kept, np.int64)
+
+
+class LandmarkFrontend:
+    """Predict, detect in windows and match known landmarks, one frame at a time."""
+
+    def __init__(self, cfg: LandmarkFrontendConfig | None = None) -> None:
+        self.cfg = LandmarkFrontendConfig() if cfg is None else cfg
+
+    # -- the frame ------------------------------------------------------------------
+    def process(self, gray: np.ndarray, camera: PinholeCamera, world_T_cam: np.ndarray,
+                names: Sequence[str], points_enu: np.ndarray) -> FrameMatches:
+        """Match the landmark table against one grey image.
+
+        Args:
+            gray: (height, width) uint8 image of ``camera``.
+            camera: the camera (intrinsics, distortion, near/far planes).
+            world_T_cam: (4, 4) predicted camera pose (OpenCV camera axes, ENU world).
+            names: (N,) landmark names. points_enu: (N, 3) landmark positions [m, ENU].
+
+        Returns:
+            The matches, visible landmarks, detections and stage timings.
+
+        Raises:
+            VgnavError: on an image of the wrong size/type or a malformed landmark table.
+        """
+        cfg = self.cfg
+        g = np.asarray(gray)
+        if g.ndim != 2 or g.dtype != np.uint8:
+            raise VgnavError(f"landmark front-end: gray must be a (H, W) uint8 image, got {g.dtype} {g.shape}")
+        if g.shape != (camera.height, camera.width):
+            raise VgnavError(f"landmark front-end: gray is {g.shape[1]}x{g.shape[0]} but the camera is "
+                             f"{camera.width}x{camera.height}")
+        pts = np.asarray(points_enu, float)
+        names = tuple(str(n) for n in names)
+        if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] != len(names) or not np.isfinite(pts).all():
+            raise VgnavError(f"landmark front-end: points_enu must be finite (N, 3) with one row per name "
+                             f"({len(names)} names), got shape {pts.shape}")
+        s = cfg.pixel_scale(camera.width)
+        gate = cfg.gate_px * s
+
+        t0 = time.perf_counter()
+        T = np.asarray(world_T_cam, float)
+        uv_all, ok = project_world(camera, T, pts, margin_px=cfg.cull_margin_px)
+        vis = np.flatnonzero(ok)
+        uv_vis = uv_all[vis]
+        depth = ((pts[vis] - T[:3, 3]) @ T[:3, :3])[:, 2]
+        t1 = time.perf_counter()
+
+        windows, members = self._windows(uv_vis, camera, s)
+        sig = self._blob_sigmas(depth, camera, s)
+        found = [self._detect(g, rect, uv_vis[m], sig[m], s) for rect, m in zip(windows, members)]
+        det = np.concatenate(found, axis=0) if found else np.zeros((0, 2))
+        t2 = time.perf_counter()
+
+        shift = np.zeros(2)
+        if cfg.shift_consensus:
+            shift, support = consensus_shift(uv_vis, det, gate, cfg.shift_tolerance_px * s)
+            if support < cfg.shift_min_support:
+                shift = np.zeros(2)
+        if shift.any():
+            i_p, i_d = match_gated(uv_vis + shift, det, cfg.shift_tolerance_px * s)
+            inside = np.linalg.norm(det[i_d] - uv_vis[i_p], axis=1) <= gate
+            i_p, i_d = i_p[inside], i_d[inside]
+        else:
+            i_p, i_d = match_gated(uv_vis, det, gate)
+        idx = vis[i_p]
+        t3 = time.perf_counter()
+
+        return FrameMatches(
+            index=_ro(idx), names=tuple(names[i] for i in idx), points_enu=_ro(pts[idx]),
+            uv_predicted=_ro(uv_vis[i_p]), uv_detected=_ro(det[i_d]), visible=_ro(vis),
+            uv_visible=_ro(uv_vis), depth_visible=_ro(depth), detections=_ro(det),
+            windows=_ro(np.asarray(windows, np.int64).reshape(-1, 4)), gate_px=gate, image_shift_px=_ro(shift),
+            timings=FrontendTimings(t1 - t0, t2 - t1, t3 - t2))
+
+    # -- windows --------------------------------------------------------------------
+    def _windows(self, uv: np.ndarray, camera: PinholeCamera, s: float) -> tuple[list, list]:
+        """Square windows about the predictions, overlapping ones merged (half-open int rects)."""
+        half = 0.5 * self.cfg.window_px * s
+        rects: list[list[int]] = []
+        members: list[list[int]] = []
+        for i, (u, v) in enumerate(uv):
+            r = [max(0, math.floor(u - half)), max(0, math.floor(v - half)),
+                 min(camera.width, math.ceil(u + half) + 1), min(camera.height, math.ceil(v + half) + 1)]
+            if r[0] < r[2] and r[1] < r[3]:
+                rects.append(r)
+                members.append([i])
+        merged = True
+        while merged:
+            merged = False
+            for a in range(len(rects)):
+                for b in range(len(rects) - 1, a, -1):
+                    ra, rb = rects[a], rects[b]
+                    if ra[0] < rb[2] and rb[0] < ra[2] and ra[1] < rb[3] and rb[1] < ra[3]:
+                        rects[a] = [min(ra[0], rb[0]), min(ra[1], rb[1]), max(ra[2], rb[2]), max(ra[3], rb[3])]
+                        members[a] += members.pop(b)
+                        rects.pop(b)
+                        merged = True
+        return rects, [np.asarray(m, np.int64) for m in members]
+
+    def _blob_sigmas(self, depth: np.ndarray, camera: PinholeCamera, s: float) -> np.ndarray:
+        """DoG sigma [px] of each visible landmark: blob radius / sqrt(2), clamped, quantised."""
+        cfg = self.cfg
+        radius = 0.5 * cfg.blob_size_m * math.sqrt(camera.fx * camera.fy) / np.maximum(depth, 1e-9)
+        lo, hi = cfg.min_blob_sigma_px, max(cfg.min_blob_sigma_px, cfg.max_blob_sigma_px * s)
+        return _quantise_sigma(np.clip(radius / math.sqrt(2.0), lo, hi)) if depth.size else depth
+
+    # -- detection in one merged window -----------------------------------------------------
+    def _detect(self, gray: np.ndarray, rect, uv: np.ndarray, sigmas: np.ndarray, s: float) -> np.ndarray:
+        """Detections in one merged rectangle; ``uv``, ``sigmas``: its landmarks' predictions and scales."""
+        cfg = self.cfg
+        smax = float(sigmas.max())
+        pad = max(cfg.harris_block // 2 + cfg.harris_ksize // 2 + cfg.subpix_half_px + 2,
+                  math.ceil(3.0 * _DOG_K * smax) + 2, math.ceil(2.5 * smax) + 4)
+        h, w = gray.shape
+        x0, y0, x1, y1 = rect
+        X0, Y0, X1, Y1 = max(0, x0 - pad), max(0, y0 - pad), min(w, x1 + pad), min(h, y1 + pad)
+        win = gray[Y0:Y1, X0:X1]
+        # Inner rectangle (detections kept there only), less 2 px at the image border.
+        lo = np.array([max(x0, 2) - X0, max(y0, 2) - Y0], float)
+        hi = np.array([min(x1, w - 2) - X0, min(y1, h - 2) - Y0], float)
+        md = max(1.0, cfg.min_distance_px)
+        # Each blob scale is searched for only about the landmarks predicted at that scale.
+        half = 0.5 * cfg.window_px * s
+        zones = [(float(sg), uv[sigmas == sg] - np.array([X0, Y0], float), half) for sg in np.unique(sigmas)]
+        if cfg.detector is Detector.HARRIS:
+            pts = self._detect_day(win.astype(np.float32), lo, hi, zones, md)
+        elif cfg.detector is Detector.BLOBS:
+            pts = self._detect_blobs(win, lo, hi, s)
+        else:
+            pts = self._detect_hough(win, lo, hi, zones, md)
+        if pts.shape[0] == 0:
+            return np.zeros((0, 2))
+        inside = np.all((pts >= lo - 0.5) & (pts < hi - 0.5), axis=1)
+        return pts[inside] + np.array([X0, Y0], float)
+
+    def _detect_day(self, win: np.ndarray, lo, hi, zones, md: float) -> np.ndarray:
+        """Blob centres and Harris corners; see the module docstring for how they are reconciled."""
+        cfg = self.cfg
+        got = []
+        for sigma, centres, half in zones if cfg.blob_centres else ():
+            zlo = np.maximum(lo, centres.min(axis=0) - half)          # this scale's part of the window
+            zhi = np.minimum(hi, centres.max(axis=0) + half + 1.0)
+            got.append(self._dog_extrema(win, zlo, zhi, sigma))
+        near = [_near_any(g[0], centres, half) for g, (_, centres, half) in zip(got, zones)]
+        bp, bs, bsig, bround = (np.concatenate([g[k][m] for g, m in zip(got, near)]) if got else np.zeros(0)
+                                for k in range(4))
+        bp = bp.reshape(-1, 2)
+        keep = _greedy_nms(bp, bs, md)
+        bp, bsig, bround = bp[keep], bsig[keep], bround[keep].astype(bool)
+        rim = math.sqrt(2.0) * bsig + 1.0
+        cp, cs = self._harris(win, lo, hi, md)
+        if bp.shape[0] and cp.shape[0]:
+            # Harris points on the rim of a large round blob (cone, light) are that blob.
+            d = np.linalg.norm(cp[:, None, :] - bp[None], axis=2)
+            on_rim = np.any(d < np.where(bround & (bsig >= _RIM_MIN_SIGMA), rim, 0.0)[None], axis=1)
+            cp, cs = cp[~on_rim], cs[~on_rim]
+        if cfg.subpix and cp.shape[0]:
+            cp = self._refine_corners(win, cp, np.concatenate([bp[bround], cp]))
+            ok = np.isfinite(cp[:, 0])
+            cp, cs = cp[ok], cs[ok]
+        if bp.shape[0] and cp.shape[0]:
+            # A non-round blob with a corner 2-3.5 sigma away is the inside of a painted corner or dash.
+            d = np.linalg.norm(bp[:, None, :] - cp[None], axis=2)
+            inner = ~bround & np.any((d > 1.75 * bsig[:, None] + 0.5) & (d <= 3.5 * bsig[:, None] + 1.0), axis=1)
+            bp = bp[~inner]
+            if bp.shape[0]:
+                far = np.linalg.norm(cp[:, None, :] - bp[None], axis=2).min(axis=1) >= md
+                cp, cs = cp[far], cs[far]
+        cp = cp[_greedy_nms(cp, cs, md)] if cp.shape[0] else cp
+        return np.concatenate([bp, cp], axis=0)
+
+    def _harris(self, win: np.ndarray, lo, hi, md: float) -> tuple[np.ndarray, np.ndarray]:
+        """Harris corners (integer pixels) in the inner rectangle and their responses."""
+        cfg = self.cfg
+        none = (np.zeros((0, 2)), np.zeros(0))
+        R = cv2.cornerHarris(win, cfg.harris_block, cfg.harris_ksize, cfg.harris_k)
+        ilo, ihi = np.floor(lo).astype(int), np.ceil(hi).astype(int)
+        inner = R[ilo[1]:ihi[1], ilo[0]:ihi[0]]
+        if inner.size == 0:
+            return none
+        floor = _harris_unit_floor(cfg.harris_block, cfg.harris_ksize, cfg.harris_k) * cfg.min_contrast ** 4
+        thr = max(cfg.quality * float(inner.max()), floor)
+        r = int(round(md))
+        dil = cv2.dilate(R, np.ones((2 * r + 1, 2 * r + 1), np.uint8))[ilo[1]:ihi[1], ilo[0]:ihi[0]]
+        ys, xs = np.nonzero((inner >= dil) & (inner > thr))
+        if xs.size == 0:
+            return none
+        score = inner[ys, xs].astype(float)
+        pts = np.column_stack([xs + ilo[0], ys + ilo[1]]).astype(float)
+        keep = _greedy_nms(pts, score, md)[: cfg.max_per_window]
+        return pts[keep], score[keep]
+
+    def _refine_corners(self, win: np.ndarray, pts: np.ndarray, others: np.ndarray) -> np.ndarray:
+        """cornerSubPix, each window kept clear of the other candidates; NaN where it diverged."""
+        nn = np.full(pts.shape[0], np.inf)
+        if others.shape[0] > 1:
+            d = np.linalg.norm(pts[:, None, :] - others[None], axis=2)
+            d[d < 1e-9] = np.inf                   # the point itself
+            nn = d.min(axis=1)
+        half = np.clip(np.floor(nn) - 2, 2, self.cfg.subpix_half_px).astype(int)
+        out = np.full(pts.shape, np.nan)
+        for h in np.unique(half):
+            sel = half == h
+            p0 = pts[sel].astype(np.float32).reshape(-1, 1, 2)
+            ref = cv2.cornerSubPix(win, p0.copy(), (int(h), int(h)), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2)
+            ok = np.linalg.norm(ref - p0.reshape(-1, 2), axis=1) <= h
+            out[np.flatnonzero(sel)[ok]] = ref[ok]
+        return out
+
+    def _dog_extrema(self, win: np.ndarray, lo, hi, sigma: float) -> tuple[np.ndarray, ...]:
+        """Bright and dark DoG extrema at ``sigma`` in [lo, hi) (edge-rejected, sub-pixel, point-symmetric).
+
+        Returns (N, 2) pixels of ``win``, (N,) scores, (N,) sigma, (N,) True where the blob is round.
+        """
+        cfg = self.cfg
+        none = (np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0, bool))
+        d = max(1, int(sigma // 2.0))            # work reduced by d so the DoG runs at sigma/d ~ 1..2 px
+        pad = math.ceil(3.0 * _DOG_K * sigma) + 2 * d + 2
+        cx0, cy0 = (max(0, int(math.floor(v)) - pad) for v in lo)
+        cx1, cy1 = min(win.shape[1], int(math.ceil(hi[0])) + pad), min(win.shape[0], int(math.ceil(hi[1])) + pad)
+        # Reduced pixel i averages full pixels [i d, (i + 1) d): exact only on a multiple of d.
+        hd, wd = (cy1 - cy0) // d, (cx1 - cx0) // d
+        if hd < 3 or wd < 3:
+            return none
+        crop = win[cy0:cy0 + hd * d, cx0:cx0 + wd * d]
+        img = crop if d == 1 else cv2.resize(crop, (wd, hd), interpolation=cv2.INTER_AREA)
+        sd = sigma / d
+        D = cv2.GaussianBlur(img, (0, 0), sd) - cv2.GaussianBlur(img, (0, 0), _DOG_K * sd)
+        A = np.abs(D)
+        # Floor: an ideal disc of min_contrast, and blob_snr robust sigmas of this window's texture.
+        sample = D[::3, ::3]
+        mad = 1.4826 * float(np.median(np.abs(sample - np.median(sample))))
+        floor = max(_DOG_GAIN * cfg.min_contrast, cfg.blob_snr * mad)
+        org = np.array([cx0, cy0], float)
+        ilo = np.maximum(np.floor((lo - org - (d - 1) / 2.0) / d).astype(int) - 1, 1)
+        ihi = np.minimum(np.ceil((hi - org - (d - 1) / 2.0) / d).astype(int) + 1, np.array(A.shape[::-1]) - 1)
+        if np.any(ihi <= ilo):
+            return none
+        reg = A[ilo[1] - 1:ihi[1] + 1, ilo[0] - 1:ihi[0] + 1]
+        dil = cv2.dilate(reg, np.ones((3, 3), np.uint8))[1:-1, 1:-1]
+        ys, xs = np.nonzero((reg[1:-1, 1:-1] >= dil) & (reg[1:-1, 1:-1] > floor))
+        if xs.size == 0:
+            return none
+        xs, ys = xs + ilo[0], ys + ilo[1]
+        c = D[ys, xs]
+        gx = 0.5 * (D[ys, xs + 1] - D[ys, xs - 1])
+        gy = 0.5 * (D[ys + 1, xs] - D[ys - 1, xs])
+        dxx = D[ys, xs + 1] + D[ys, xs - 1] - 2 * c
+        dyy = D[ys + 1, xs] + D[ys - 1, xs] - 2 * c
+        dxy = 0.25 * (D[ys + 1, xs + 1] - D[ys + 1, xs - 1] - D[ys - 1, xs + 1] + D[ys - 1, xs - 1])
+        det = dxx * dyy - dxy * dxy
+        tr = dxx + dyy
+        good = (det > 0) & (tr * tr < det * (_EDGE_RATIO + 1) ** 2 / _EDGE_RATIO)
+        xs, ys, gx, gy, dxx, dyy, dxy, det, c = (a[good] for a in (xs, ys, gx, gy, dxx, dyy, dxy, det, c))
+        ox = -(dyy * gx - dxy * gy) / det
+        oy = -(dxx * gy - dxy * gx) / det
+        off = np.column_stack([ox, oy]) if cfg.subpix else np.zeros((xs.size, 2))
+        off[np.any(np.abs(off) > 1.0, axis=1)] = 0.0
+        pts = (np.column_stack([xs, ys]) + off) * d + (d - 1) / 2.0 + org
+        score = np.abs(c) / floor
+        order = np.argsort(-score)[: cfg.max_per_window]
+        pts, score = pts[order], score[order]
+        # A blob centre is a centre of point symmetry; DoG extrema inside painted corners are not.
+        half = math.ceil(1.5 * sigma) + 1
+        keep = np.array([_asymmetry(win, p, half) <= cfg.max_blob_asymmetry for p in pts], bool).reshape(-1)
+        pts, score = pts[keep], score[keep]
+        hc = math.ceil(math.sqrt(2.0) * sigma + 2.0)
+        rnd = np.array([_noncircularity(win, p, hc) <= _DISC_ROUNDNESS for p in pts], bool).reshape(-1)
+        return pts, score, np.full(score.shape, sigma), rnd
+
+    def _detect_blobs(self, win: np.ndarray, lo, hi, s: float) -> np.ndarray:
+        """Bright components (whole ones only) and their weighted centroids."""
+        cfg = self.cfg
+        med = float(np.median(win[::3, ::3]))
+        thr = max(cfg.night_threshold, med + cfg.min_contrast)
+        mask = (win > thr).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        if n <= 1:
+            return np.zeros((0, 2))
+        hgt, wid = win.shape
+        x, y, bw, bh, area = (stats[1:, i] for i in range(5))
+        ok = ((area <= cfg.max_blob_area_px * s * s) & (x > 0) & (y > 0)
+              & (x + bw < wid) & (y + bh < hgt))
+        yy, xx = np.nonzero(labels)
+        lab = labels[yy, xx]
+        wts = win[yy, xx].astype(np.float64) - med
+        sw = np.bincount(lab, wts, n)[1:]
+        cx = np.bincount(lab, wts * xx, n)[1:] / np.maximum(sw, 1e-12)
+        cy = np.bincount(lab, wts * yy, n)[1:] / np.maximum(sw, 1e-12)
+        return np.column_stack([cx, cy])[ok & (sw > 0)]
+
+    def _detect_hough(self, win: np.ndarray, lo, hi, zones, md: float) -> np.ndarray:
+        """Hough circles with radii about each zone's expected blob radius, centroid-refined."""
+        cfg = self.cfg
+        blur = cv2.GaussianBlur(win, (0, 0), 1.0)
+        med = float(np.median(win[::3, ::3]))
+        found = []
+        for sigma, centres, half in zones:
+            r = math.sqrt(2.0) * sigma
+            c = cv2.HoughCircles(blur, cv2.HOUGH_GRADIENT, 1, max(2.0, md), param1=cfg.hough_canny,
+                                 param2=cfg.hough_votes, minRadius=max(1, int(0.5 * r)),
+                                 maxRadius=int(math.ceil(2.0 * r)) + 2)
+            if c is not None:
+                c = c.reshape(-1, 3).astype(float)
+                found.append(c[_near_any(c[:, :2], centres, half)])
+        if not found:
+            return np.zeros((0, 2))
+        circ = np.concatenate(found)
+        pts = circ[:, :2].astype(float)
+        if cfg.subpix:
+            pts = np.array([self._centroid(win, p, rad + 2.0, med) for p, rad in zip(pts, circ[:, 2])])
+        keep = _greedy_nms(pts, circ[:, 2], md)
+        return pts[keep].reshape(-1, 2)
+
+    @staticmethod
+    def _centroid(win: np.ndarray, p: np.ndarray, radius: float, bg: float, iters: int = 3) -> np.ndarray:
+        """Intensity-above-background weighted centroid in a disc about ``p`` (iterated)."""
+        h, w = win.shape
+        for _ in range(iters):
+            x0, x1 = max(0, int(p[0] - radius)), min(w, int(p[0] + radius) + 2)
+            y0, y1 = max(0, int(p[1] - radius)), min(h, int(p[1] + radius) + 2)
+            yy, xx = np.mgrid[y0:y1, x0:x1]
+            wt = np.clip(win[y0:y1, x0:x1].astype(float) - bg, 0.0, None)
+            wt[(xx - p[0]) ** 2 + (yy - p[1]) ** 2 > radius * radius] = 0.0
+            tot = wt.sum()
+            if tot <= 0:
+                return p
+            p = np.array([(wt * xx).sum() / tot, (wt * yy).sum() / tot])
+        return p
