@@ -80,12 +80,14 @@ class RunResult:
         final: estimate of every state at the end (smoothed for smoothers).
         online: the newest state's estimate as known at its time (None for batch).
         stats: counts and per-update timings.
+        final_bias: (N, 6) IMU biases of ``final``'s states, [accel (m/s^2), gyro (rad/s)].
     """
 
     mode: EstimatorMode
     final: Trajectory
     online: Trajectory | None
     stats: RunStats
+    final_bias: np.ndarray | None = None
 
 
 def _to_trajectory(times: list[float], ests: list[StateEstimate], covs: list[np.ndarray | None] | None
@@ -397,10 +399,12 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
         warnings.warn(f"{tl.rejected_old} measurement(s) older than the {tl.cfg.horizon:.2f} s horizon were dropped")
     times, ests, covs = run.finish()
     final = _to_trajectory(times, ests, covs)
+    order = np.argsort(times)
+    bias = np.array([np.r_[ests[k].bias.accelerometer(), ests[k].bias.gyroscope()] for k in order]).reshape(-1, 6)
     online = None
     if cfg.mode.online:
         online = _to_trajectory(run.online_t, run.online_est, run.online_cov)
     run.stats.states = len(tl.state_time)
     run.stats.rebuilds = getattr(run.backend, "rebuilds", 0)
     run.stats.wall_time = time.perf_counter() - wall0
-    return RunResult(mode=cfg.mode, final=final, online=online, stats=run.stats)
+    return RunResult(mode=cfg.mode, final=final, online=online, stats=run.stats, final_bias=bias)

@@ -120,7 +120,7 @@ class LandmarkFrontendConfig:
         subpix: refine positions (cornerSubPix, quadratic DoG peak, centroid for Hough).
         subpix_half_px: cornerSubPix half window for Harris corners [actual px].
         blob_centres: with HARRIS, also detect blob centres.
-        blob_size_m: expected landmark blob diameter on the ground [m] (cones,
+        blob_size_m: expected landmark blob diameter on the ground [m] (0.7 m: a 28-inch traffic cone;
             lights); with the predicted depth it sets the blob scale.
         min_blob_sigma_px: smallest DoG sigma [actual px].
         max_blob_sigma_px: largest DoG sigma at ``reference_width`` [px].
@@ -157,7 +157,7 @@ class LandmarkFrontendConfig:
     subpix: bool = True
     subpix_half_px: int = 7
     blob_centres: bool = True
-    blob_size_m: float = 0.5
+    blob_size_m: float = 0.7
     min_blob_sigma_px: float = 1.0
     max_blob_sigma_px: float = 8.0
     night_threshold: float = 100.0

@@ -1,0 +1,1 @@
+"""Glue between image sources, front-ends and estimators (VAL landing, SatLoc survey)."""

@@ -1,0 +1,267 @@
+"""SatLoc: nadir frames -> Layers 1-3 -> estimator measurements (and the SatLoc KF baseline).
+
+:class:`SatlocSource` runs the three layers of SatLoc-Fusion on each frame with
+the estimator's causal prediction (attitude for de-rotation, camera height,
+Layer 1's retrieval prior and its covariance):
+
+* Layer 1 (:mod:`vgnav.satloc.absolute`) at most every ``layer1_period_s``
+  (the paper: ~485 ms per query): a horizontal camera-centre fix, delivered
+  ``layer1_latency_s`` after capture (the delay policy of the estimator places it);
+* Layer 2 (:mod:`vgnav.satloc.vo`) every frame: the world (E, N) displacement
+  between consecutive frames;
+* Layer 3 (:mod:`vgnav.satloc.flow`) every frame: the world (E, N) velocity.
+
+With ``adaptive=False`` (the paper's "static fusion" ablation) the layers'
+confidence-derived covariances are replaced by fixed ones. Every layer output
+is recorded (:class:`LayerRecord`), so the paper-faithful SatLoc KF
+(:func:`run_satloc_kf_on_records`) consumes exactly the layer outputs the
+vgnav estimator used on the same frames.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from enum import Enum
+
+import numpy as np
+
+from vgnav.estimation.frontend import NavPrediction
+from vgnav.flight import ns_to_s
+from vgnav.maps.pyramid import MapPyramid
+from vgnav.satloc.absolute import AbsoluteConfig, AbsoluteLocalizer
+from vgnav.satloc.flow import FlowConfig, FlowVelocity
+from vgnav.satloc.kf import (AbsoluteInput, FusionMode, Layer, SatlocKfConfig, VelocityInput, run_satloc_kf,
+                             velocity_from_displacement)
+from vgnav.satloc.vo import VisualOdometry, VoConfig
+from vgnav.vision.frames import FrameSource
+
+__all__ = ["LayerId", "LayerRecord", "SatlocFrontendInLoop", "SatlocPipelineConfig", "SatlocSource",
+           "run_satloc_kf_on_records"]
+
+
+class LayerId(Enum):
+    """The three SatLoc layers."""
+
+    ABSOLUTE = 1
+    VO = 2
+    FLOW = 3
+
+
+@dataclass(frozen=True)
+class SatlocPipelineConfig:
+    """Options of the SatLoc front-end chain.
+
+    Attributes:
+        vo, flow, absolute: per-layer options.
+        layer1, layer2, layer3: which layers run (the ablation switches them off).
+        adaptive: confidence-derived noise (True) or the fixed ``static_*`` sigmas.
+        static_sigma_fix, static_sigma_disp, static_sigma_vel: fixed sigmas [m, m, m/s].
+        layer1_period_s: Layer 1 runs at most this often [s].
+        layer1_latency_s: a Layer 1 fix arrives this long after capture [s].
+        ground_height: U of the (flat) ground [m].
+        prior_sigma_min: floor of the retrieval prior's per-axis sigma [m].
+        vertical_sigma: sigma of the (uninformative) vertical part of Layer 1 fixes [m].
+        robust_fixes: Huber kernel on Layer 1 fixes.
+    """
+
+    vo: VoConfig = field(default_factory=VoConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    absolute: AbsoluteConfig = field(default_factory=AbsoluteConfig)
+    layer1: bool = True
+    layer2: bool = True
+    layer3: bool = True
+    adaptive: bool = True
+    static_sigma_fix: float = 8.0
+    static_sigma_disp: float = 0.5
+    static_sigma_vel: float = 1.0
+    layer1_period_s: float = 0.5
+    layer1_latency_s: float = 0.485
+    ground_height: float = 0.0
+    prior_sigma_min: float = 8.0
+    vertical_sigma: float = 1000.0
+    robust_fixes: bool = True
+
+
+@dataclass(frozen=True)
+class LayerRecord:
+    """One layer output (or failure) on one frame.
+
+    Attributes:
+        t: capture time [s]. layer: which layer. ok: a measurement was produced.
+        reason: why not (empty when ok). confidence: the layer's confidence in [0, 1].
+        value: (2,) E/N fix [m], displacement [m] or velocity [m/s] (NaN if none).
+        cov: (2, 2) covariance used (NaN if none). t_from: start of a VO interval [s].
+        arrival: when the output reaches the estimator [s]. cost_s: wall time [s].
+        extra: a few diagnostics (inliers, window, ...).
+    """
+
+    t: float
+    layer: LayerId
+    ok: bool
+    reason: str = ""
+    confidence: float = float("nan")
+    value: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    cov: np.ndarray = field(default_factory=lambda: np.full((2, 2), np.nan))
+    t_from: float = float("nan")
+    arrival: float = float("nan")
+    cost_s: float = float("nan")
+    extra: dict = field(default_factory=dict)
+
+
+def _reason(obj) -> str:
+    r = getattr(obj, "last_reason", None)
+    return "" if r is None else getattr(r, "name", str(r))
+
+
+class SatlocSource:
+    """Layers 1-3 on the frames of a nadir camera.
+
+    Args:
+        frames: the camera frames (disk or simulator).
+        pyramid: the satellite map (None: Layer 1 off).
+        cfg: options.
+        t0_ns: epoch of the estimator clock [ns].
+        keep_views: keep Layer 1's inputs/matches of every k-th query for display (0: none).
+    """
+
+    def __init__(self, frames: FrameSource, pyramid: MapPyramid | None, cfg: SatlocPipelineConfig, t0_ns: int,
+                 keep_views: int = 0) -> None:
+        self.frames = frames
+        self.cfg = cfg
+        self.frame_times = ns_to_s(np.asarray(frames.stamps_ns), int(t0_ns))
+        cam = frames.camera
+        self.K, self.dist = cam.K, cam.dist_coeffs
+        self.body_T_cam = np.asarray(frames.body_T_cam, float)
+        self.vo = VisualOdometry(cfg.vo, self.K, self.dist) if cfg.layer2 else None
+        self.flow = FlowVelocity(cfg.flow, self.K, self.dist) if cfg.layer3 else None
+        self.l1 = AbsoluteLocalizer(pyramid, cfg.absolute) if (cfg.layer1 and pyramid is not None) else None
+        self.records: list[LayerRecord] = []
+        self.views: list[tuple[float, np.ndarray, object]] = []
+        self._keep_views = int(keep_views)
+        self._n_l1 = 0
+        self._last_l1 = -np.inf
+        self._prev_R: np.ndarray | None = None
+
+    # -- per frame ------------------------------------------------------------
+    def process(self, i: int, pred: NavPrediction | None) -> list:
+        """Measurements of frame i (none before the estimator is initialised)."""
+        if pred is None:
+            self._prev_R = None
+            return []
+        cfg = self.cfg
+        t = float(self.frame_times[i])
+        wTc = np.asarray(pred.world_T_body, float) @ self.body_T_cam
+        R = wTc[:3, :3]
+        height = float(wTc[2, 3] - cfg.ground_height)
+        if not height > 1.0:
+            return []
+        gray = self.frames.gray(i)
+        out: list = []
+        if self.vo is not None:
+            out += self._layer2(t, gray, R, height)
+        if self.flow is not None:
+            out += self._layer3(t, gray, R, height)
+        if self.l1 is not None and t - self._last_l1 >= cfg.layer1_period_s - 1e-9:
+            self._last_l1 = t
+            out += self._layer1(t, gray, R, height, wTc, pred)
+        self._prev_R = R
+        return out
+
+    def _layer2(self, t, gray, R, h) -> list:
+        c0 = time.perf_counter()
+        res = self.vo.process(t, gray, R, h)
+        dt = time.perf_counter() - c0
+        if res is None:
+            self.records.append(LayerRecord(t, LayerId.VO, False, _reason(self.vo), cost_s=dt))
+            return []
+        m = res.measurement
+        if not self.cfg.adaptive:
+            m = replace(m, cov=np.eye(2) * self.cfg.static_sigma_disp ** 2)
+        self.records.append(LayerRecord(t, LayerId.VO, True, confidence=res.confidence, value=m.d_world,
+                                        cov=m.cov, t_from=m.t_from, arrival=t, cost_s=dt,
+                                        extra={"inliers": res.n_inliers, "grid_share": res.grid_share}))
+        return [m]
+
+    def _layer3(self, t, gray, R, h) -> list:
+        dR = None if self._prev_R is None else self._prev_R.T @ R
+        c0 = time.perf_counter()
+        res = self.flow.process(t, gray, R, h, dR)
+        dt = time.perf_counter() - c0
+        if res is None:
+            self.records.append(LayerRecord(t, LayerId.FLOW, False, _reason(self.flow), cost_s=dt))
+            return []
+        m = res.measurement
+        if not self.cfg.adaptive:
+            m = replace(m, cov=np.eye(2) * self.cfg.static_sigma_vel ** 2)
+        self.records.append(LayerRecord(t, LayerId.FLOW, True, confidence=res.confidence, value=m.v_world,
+                                        cov=m.cov, t_from=t - res.dt, arrival=t, cost_s=dt,
+                                        extra={"fb_error_px": res.fb_error_px, "tracks": res.n_tracks}))
+        return [m]
+
+    def _layer1(self, t, gray, R, h, wTc, pred: NavPrediction) -> list:
+        cfg = self.cfg
+        cov = np.eye(2) * 50.0 ** 2 if pred.cov_p is None else np.asarray(pred.cov_p)[:2, :2]
+        cov = cov + np.eye(2) * cfg.prior_sigma_min ** 2
+        c0 = time.perf_counter()
+        res = self.l1.localize(gray, self.K, self.dist, R, h, wTc[:2, 3], cov, t)
+        dt = time.perf_counter() - c0
+        self._n_l1 += 1
+        if self._keep_views and (self._n_l1 - 1) % self._keep_views == 0:
+            self.views.append((t, gray, res))
+        if res.fix is None:
+            self.records.append(LayerRecord(t, LayerId.ABSOLUTE, False, getattr(res.reason, "name", ""),
+                                            cost_s=dt))
+            return []
+        fx = res.fix
+        arrival = t + cfg.layer1_latency_s
+        m = fx.to_position_fix(up=float(wTc[2, 3]), var_up=cfg.vertical_sigma ** 2, arrival=arrival,
+                               lever_arm_body=self.body_T_cam[:3, 3], robust=cfg.robust_fixes)
+        if not cfg.adaptive:
+            c = np.diag([cfg.static_sigma_fix ** 2, cfg.static_sigma_fix ** 2, cfg.vertical_sigma ** 2])
+            m = replace(m, cov=c)
+        self.records.append(LayerRecord(t, LayerId.ABSOLUTE, True, confidence=fx.confidence, value=fx.p_en,
+                                        cov=m.cov[:2, :2], arrival=arrival, cost_s=dt,
+                                        extra={"inliers": fx.n_inliers, "rank": fx.candidate_rank}))
+        return [m]
+
+
+class SatlocFrontendInLoop:
+    """:class:`~vgnav.estimation.frontend.FrameFrontend` adapter over :class:`SatlocSource`."""
+
+    wants_covariance = True
+
+    def __init__(self, source: SatlocSource) -> None:
+        self.source = source
+        self.frame_times = source.frame_times
+
+    def process(self, i: int, prediction: NavPrediction | None) -> list:
+        return self.source.process(i, prediction)
+
+
+def run_satloc_kf_on_records(records: list[LayerRecord], t0: float, p0_en: np.ndarray, P0: np.ndarray,
+                             cfg: SatlocKfConfig = SatlocKfConfig(), *, adaptive: bool = True,
+                             out_rate_hz: float = 10.0, t_end: float | None = None
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The paper-faithful SatLoc KF over recorded layer outputs (same frames as vgnav).
+
+    Layer 2 displacements become velocities (d / dt); Layer 3 velocities and Layer 1
+    fixes go in with their confidences (the KF maps confidence to noise itself).
+    Returns (t, p_en, cov) at ``out_rate_hz`` from ``t0``.
+    """
+    cfg = replace(cfg, fusion=FusionMode.ADAPTIVE if adaptive else FusionMode.STATIC)
+    vel: list[VelocityInput] = []
+    fixes: list[AbsoluteInput] = []
+    for r in records:
+        if not r.ok or r.t < t0:
+            continue
+        conf = float(np.clip(r.confidence, 0.0, 1.0))
+        if r.layer is LayerId.VO:
+            vel.append(velocity_from_displacement(r.t_from, r.t, r.value, conf))
+        elif r.layer is LayerId.FLOW:
+            vel.append(VelocityInput(t=r.t, v_en=r.value, confidence=conf, source=Layer.FLOW, dt=r.t - r.t_from))
+        else:
+            fixes.append(AbsoluteInput(t=r.t, arrival=r.arrival, p_en=r.value, cov=r.cov, confidence=conf))
+    vel.sort(key=lambda v: v.t)
+    return run_satloc_kf(vel, fixes, cfg, t0, p0_en, P0, out_rate_hz=out_rate_hz, t_end=t_end)
+
