@@ -23,7 +23,7 @@ def _assert_same(read, mem):
 
 def test_cli_survey_reads_back(tmp_path, capsys):
     out = tmp_path / "survey"
-    rc = main(["simulate", "survey", "--out", str(out), "--duration", "60", "--seed", "1"])
+    rc = main(["simulate", "survey", "--out", str(out), "--duration", "60", "--seed", "1", "--no-camera"])
     assert rc == 0
     summary = capsys.readouterr().out
     assert str(out) in summary and "12001 samples" in summary
@@ -38,7 +38,7 @@ def test_cli_survey_reads_back(tmp_path, capsys):
 
 def test_cli_landing_with_fix_options(tmp_path, capsys):
     out = tmp_path / "landing"
-    rc = main(["simulate", "landing", "--out", str(out), "--seed", "4", "--noise-free",
+    rc = main(["simulate", "landing", "--out", str(out), "--seed", "4", "--noise-free", "--no-camera",
                "--fix-rate", "2", "--fix-delay", "0.25", "--fix-outage", "30:20",
                "--fix-outage", "100:10", "--fix-outlier-rate", "0.2", "--name", "demo"])
     assert rc == 0
@@ -57,7 +57,7 @@ def test_cli_landing_with_fix_options(tmp_path, capsys):
 
 def test_cli_refuses_non_empty_output_unless_overwrite(tmp_path, capsys):
     out = tmp_path / "f"
-    args = ["simulate", "survey", "--out", str(out), "--duration", "5"]
+    args = ["simulate", "survey", "--out", str(out), "--duration", "5", "--no-camera"]
     assert main(args) == 0
     capsys.readouterr()
     assert main(args + ["--seed", "2"]) == 2
@@ -86,3 +86,30 @@ def test_cli_bad_outage_syntax(tmp_path, capsys):
         main(["simulate", "survey", "--out", str(tmp_path / "x"), "--fix-outage", "10"])
     assert exc.value.code == 2
     assert "START:DURATION" in capsys.readouterr().err
+
+
+def test_cli_cameras_write_frames_and_map(tmp_path):
+    """Landing: forward cam0 frames; survey: nadir cam0 frames plus the satellite map named in flight.yaml."""
+    from vgnav.io.flight_reader import read_flight
+    from vgnav.maps import map_spec_from_flight_extra
+    from vgnav.maps.tiles import read_tiles
+
+    land = tmp_path / "land"
+    assert main(["simulate", "landing", "--out", str(land), "--duration", "2", "--camera-rate", "2",
+                 "--resolution", "160x84", "--night"]) == 0
+    fl = read_flight(land)
+    assert fl.cam0 is not None and fl.cam0.stamps_ns.size == 5 and fl.cam0.info.resolution == (160, 84)
+    assert fl.extra["simulator"]["cam0"]["night"] is True
+    surv = tmp_path / "surv"
+    assert main(["simulate", "survey", "--out", str(surv), "--duration", "2", "--camera-rate", "2",
+                 "--resolution", "160x120"]) == 0
+    fs = read_flight(surv)
+    assert fs.cam0 is not None and fs.cam0.stamps_ns.size == 5
+    path, _fmt = map_spec_from_flight_extra(fs.extra, surv)
+    assert len(read_tiles(path).tiles) >= 1
+
+
+def test_cli_camera_option_errors(tmp_path):
+    assert main(["simulate", "survey", "--out", str(tmp_path / "a"), "--night"]) == 2
+    assert main(["simulate", "landing", "--out", str(tmp_path / "b"), "--map", str(tmp_path)]) == 2
+    assert main(["simulate", "landing", "--out", str(tmp_path / "c"), "--resolution", "12x"]) == 2

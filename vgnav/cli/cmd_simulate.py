@@ -6,7 +6,8 @@ import argparse
 import math
 from dataclasses import replace
 
-from vgnav.flight import Flight, ns_to_s
+from vgnav.errors import VgnavError
+from vgnav.flight import Flight, GeodeticOrigin, ns_to_s
 from vgnav.progress import Progress
 from vgnav.sim import FixParams, Scenario, SimConfig, default_sensors, simulate
 
@@ -68,6 +69,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--noise-free", action="store_true",
                    help="perfect sensors: no IMU noise or biases, exact baro and fixes "
                         "(nominal sigma 0.01 m), no outliers; delays and outages still apply")
+    p.add_argument("--camera-rate", type=float, default=None, metavar="HZ",
+                   help="camera frame rate in Hz (default: landing 30 (forward camera), survey 10 "
+                        "(downward camera)); frames are written as mav0/cam0 (EuRoC layout)")
+    p.add_argument("--resolution", default=None, metavar="WxH",
+                   help="camera resolution in pixels (default: landing 1024x540 with the paper's "
+                        "84 x 44.3 deg field of view, whose RED camera is 4096x2160; survey 640x480)")
+    p.add_argument("--night", action="store_true",
+                   help="landing only: night scene, dark ground, the landmarks are lights")
+    p.add_argument("--no-camera", action="store_true", help="no camera (IMU, baro, fixes only)")
+    p.add_argument("--map", default=None, metavar="PATH",
+                   help="survey only: fly over this satellite map (a folder with tiles.csv) instead of the "
+                        "procedural terrain; the world origin moves to the map's centre and FLIGHT/map gets a "
+                        "different-looking rendition of it")
     p.add_argument("--name", default=None,
                    help="flight name written to flight.yaml (default: sim_<scenario>_seed<N>)")
     p.add_argument("--overwrite", action="store_true",
@@ -104,7 +118,50 @@ def format_summary(flight: Flight, config: SimConfig, out: str) -> str:
                      f"{config.fix.delay_s:g} s, outages {outages}")
     if flight.landmarks is not None:
         lines.append(f"  landmarks {len(flight.landmarks.names)}")
+    if flight.cam0 is not None:
+        c = flight.cam0
+        lines.append(f"  cam0 {c.stamps_ns.size} frames @ {c.info.rate_hz:g} Hz, "
+                     f"{c.info.resolution[0]}x{c.info.resolution[1]} px")
+    if "map" in flight.extra:
+        lines.append(f"  map {flight.extra['map'].get('path')} ({flight.extra['map'].get('format')})")
     return "\n".join(lines)
+
+
+def camera_from_args(args: argparse.Namespace, scenario: Scenario, origin: GeodeticOrigin | None = None):
+    """The camera generator the arguments ask for, or None (raises VgnavError on bad values)."""
+    from vgnav.sim.camera_sim import parse_resolution
+
+    if args.map is not None and (scenario is not Scenario.SURVEY or args.no_camera):
+        raise VgnavError("--map applies to the 'survey' scenario with its camera")
+    if args.night and scenario is not Scenario.LANDING:
+        raise VgnavError("--night applies to the 'landing' scenario only")
+    if args.no_camera or (args.camera_rate is not None and args.camera_rate == 0):
+        if args.night:
+            raise VgnavError("--night needs the landing camera (drop --no-camera)")
+        return None
+    if scenario is Scenario.LANDING:
+        from vgnav.sim.camera_sim import landing_camera
+
+        res = parse_resolution(args.resolution or "1024x540")
+        return landing_camera(rate_hz=30.0 if args.camera_rate is None else args.camera_rate, resolution=res,
+                              night=args.night)
+    from vgnav.geo import LocalFrame
+    from vgnav.sim.survey_camera import survey_camera
+
+    res = parse_resolution(args.resolution or "640x480")
+    frame = None if origin is None else LocalFrame.from_origin(origin)
+    return survey_camera(rate_hz=10.0 if args.camera_rate is None else args.camera_rate, resolution=res,
+                         map_path=args.map, origin_frame=frame)
+
+
+def map_centre_origin(map_dir: str, alt: float) -> GeodeticOrigin:
+    """The centre of a tiles.csv map as the world origin (ellipsoidal height ``alt``)."""
+    from vgnav.maps.tiles import read_tiles
+
+    tiles = read_tiles(map_dir).tiles
+    lat = [v for t in tiles for v in (t.top_left_lat, t.bottom_right_lat)]
+    lon = [v for t in tiles for v in (t.top_left_lon, t.bottom_right_lon)]
+    return GeodeticOrigin(lat=0.5 * (min(lat) + max(lat)), lon=0.5 * (min(lon) + max(lon)), alt=float(alt))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -112,16 +169,22 @@ def run(args: argparse.Namespace) -> int:
     from vgnav.io.flight_writer import write_flight
 
     config = config_from_args(args)
-    steps = 1 + len(default_sensors())
-    with Progress(steps + 1, "vgnav simulate") as bar:
+    if args.map is not None:
+        from vgnav.sim.scenarios import SURVEY_ORIGIN
+
+        config = replace(config, origin=map_centre_origin(args.map, SURVEY_ORIGIN.alt))
+    camera = camera_from_args(args, config.scenario, config.origin)
+    sensors = default_sensors() + (() if camera is None else (camera,))
+    with Progress(1 + len(sensors), "vgnav simulate") as bar:
         last = [0]
 
         def advance(done: int, _total: int) -> None:
             bar.update(done - last[0])
             last[0] = done
 
-        flight = simulate(config, progress=advance)
-        out = write_flight(flight, args.out, overwrite=args.overwrite)
-        bar.update(1)
+        flight = simulate(config, sensors=sensors, progress=advance)
+    writer = None if camera is None else camera.image_writer(flight)
+    flight = camera.finish(flight) if camera is not None and hasattr(camera, "finish") else flight
+    out = write_flight(flight, args.out, overwrite=args.overwrite, image_writer=writer)
     print(format_summary(flight, config, str(out)))
     return 0

@@ -351,6 +351,9 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
             if k_next < imu_t.size:
                 feed_until(imu_t[k_next])  # the prediction needs the IMU sample covering the frame
             pred = _prediction(run, a, fe.wants_covariance) if started else None
+            if pred is not None and k > 0 and getattr(fe, "wants_previous", False):
+                prev = _prediction(run, float(fe.frame_times[k - 1]), False)
+                pred = replace(pred, previous=prev)
             for out in fe.process(k, pred):
                 heapq.heappush(queue, (max(arrival_time(out), a), out.t, next(seq), out))
             continue

@@ -31,12 +31,17 @@ class NavPrediction:
         v_world: (3,) velocity in the world frame [m/s].
         cov_p: (3, 3) world position covariance of the newest state before t
             [m^2] (None when the back-end did not compute it).
+        previous: the previous frame's state re-predicted from the *same* estimate
+            (for front-ends that compare consecutive frames: the relative motion then
+            comes from the IMU, not from the updates in between); None if not asked
+            for (``wants_previous``) or unavailable.
     """
 
     t: float
     world_T_body: np.ndarray
     v_world: np.ndarray
     cov_p: np.ndarray | None = None
+    previous: NavPrediction | None = None
 
 
 @runtime_checkable
@@ -47,6 +52,8 @@ class FrameFrontend(Protocol):
         frame_times: (N,) capture times of the frames [s], ascending.
         wants_covariance: ask the back-end for the position covariance at each
             frame (costs a marginal per frame in the smoothers).
+        wants_previous: also re-predict the previous frame's state (optional
+            attribute, default False).
     """
 
     frame_times: np.ndarray

@@ -49,7 +49,7 @@ class InitConfig:
     initial_heading: float | None = None
     anchor_first: bool = True
     sigma_accel_bias: float = 0.1
-    sigma_gyro_bias: float = 0.01
+    sigma_gyro_bias: float = 0.003
 
 
 def roll_pitch_from_accel(accel_mean: np.ndarray) -> tuple[float, float]:

@@ -27,6 +27,7 @@ from enum import Enum
 import numpy as np
 
 from vgnav.estimation.frontend import NavPrediction
+from vgnav.estimation.measurements import RelativePose, WorldDisplacement
 from vgnav.flight import ns_to_s
 from vgnav.maps.pyramid import MapPyramid
 from vgnav.satloc.absolute import AbsoluteConfig, AbsoluteLocalizer
@@ -63,6 +64,15 @@ class SatlocPipelineConfig:
         prior_sigma_min: floor of the retrieval prior's per-axis sigma [m].
         vertical_sigma: sigma of the (uninformative) vertical part of Layer 1 fixes [m].
         robust_fixes: Huber kernel on Layer 1 fixes.
+        body_frame_odometry: give Layers 2 and 3 to the estimator as relative poses
+            whose translation is in the body frame of the earlier frame (BetweenFactor;
+            rotation uninformative, ``odometry_rot_sigma``) instead of world-frame
+            displacement/velocity. The layers rotate their image motion into the world
+            with the *predicted* attitude; in world axes the factor cannot see that, so
+            a heading error would be locked in. In body axes the heading stays observable.
+        odometry_rot_sigma: rotation sigma of those relative poses [rad] (loose: the
+            rotation comes from the IMU, not from the images).
+        odometry_up_sigma: sigma of their vertical component [m] (from the prediction).
     """
 
     vo: VoConfig = field(default_factory=VoConfig)
@@ -81,6 +91,9 @@ class SatlocPipelineConfig:
     prior_sigma_min: float = 8.0
     vertical_sigma: float = 1000.0
     robust_fixes: bool = True
+    body_frame_odometry: bool = True
+    odometry_rot_sigma: float = 0.5
+    odometry_up_sigma: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -126,7 +139,7 @@ class SatlocSource:
     """
 
     def __init__(self, frames: FrameSource, pyramid: MapPyramid | None, cfg: SatlocPipelineConfig, t0_ns: int,
-                 keep_views: int = 0) -> None:
+                 keep_views: int = 0, prior_fn=None) -> None:
         self.frames = frames
         self.cfg = cfg
         self.frame_times = ns_to_s(np.asarray(frames.stamps_ns), int(t0_ns))
@@ -142,6 +155,7 @@ class SatlocSource:
         self._n_l1 = 0
         self._last_l1 = -np.inf
         self._prev_R: np.ndarray | None = None
+        self.prior_fn = prior_fn  # t -> (prior_en (2,), prior_cov (2, 2)) for Layer 1; None: the prediction's
 
     # -- per frame ------------------------------------------------------------
     def process(self, i: int, pred: NavPrediction | None) -> list:
@@ -157,20 +171,52 @@ class SatlocSource:
         if not height > 1.0:
             return []
         gray = self.frames.gray(i)
+        prev = None
+        if pred.previous is not None:
+            wTc_prev = np.asarray(pred.previous.world_T_body, float) @ self.body_T_cam
+            prev = (wTc_prev[:3, :3], float(wTc_prev[2, 3] - cfg.ground_height))
         out: list = []
         if self.vo is not None:
-            out += self._layer2(t, gray, R, height)
+            out += self._odometry(self._layer2(t, gray, R, height, prev), pred)
         if self.flow is not None:
-            out += self._layer3(t, gray, R, height)
+            out += self._odometry(self._layer3(t, gray, R, height, prev), pred)
         if self.l1 is not None and t - self._last_l1 >= cfg.layer1_period_s - 1e-9:
             self._last_l1 = t
             out += self._layer1(t, gray, R, height, wTc, pred)
         self._prev_R = R
         return out
 
-    def _layer2(self, t, gray, R, h) -> list:
+    def _odometry(self, ms: list, pred: NavPrediction) -> list:
+        """World displacement / velocity -> relative pose in the earlier body frame (see config)."""
+        if not ms or not self.cfg.body_frame_odometry or pred.previous is None:
+            return ms
+        m = ms[0]
+        if isinstance(m, WorldDisplacement):
+            d2, c2, t_from = np.asarray(m.d_world), np.asarray(m.cov), m.t_from
+        else:  # WorldVelocity over the frame interval
+            dt = float(m.t - pred.previous.t)
+            d2, c2, t_from = np.asarray(m.v_world) * dt, np.asarray(m.cov) * dt * dt, pred.previous.t
+        if abs(t_from - pred.previous.t) > 1e-6:
+            return ms
+        Ti = np.asarray(pred.previous.world_T_body, float)
+        Tj = np.asarray(pred.world_T_body, float)
+        Ri = Ti[:3, :3]
+        d = np.array([d2[0], d2[1], Tj[2, 3] - Ti[2, 3]])
+        cw = np.zeros((3, 3))
+        cw[:2, :2] = c2
+        cw[2, 2] = self.cfg.odometry_up_sigma ** 2
+        rel = np.eye(4)
+        rel[:3, :3] = Ri.T @ Tj[:3, :3]
+        rel[:3, 3] = Ri.T @ d
+        cov = np.zeros((6, 6))
+        cov[:3, :3] = np.eye(3) * self.cfg.odometry_rot_sigma ** 2
+        cov[3:, 3:] = Ri.T @ cw @ Ri
+        return [RelativePose(t_from=float(t_from), t_to=float(m.t), from_T_to=rel, cov=cov)]
+
+    def _layer2(self, t, gray, R, h, prev) -> list:
         c0 = time.perf_counter()
-        res = self.vo.process(t, gray, R, h)
+        kw = {} if prev is None else {"world_R_cam_prev": prev[0], "height_prev_m": prev[1]}
+        res = self.vo.process(t, gray, R, h, **kw)
         dt = time.perf_counter() - c0
         if res is None:
             self.records.append(LayerRecord(t, LayerId.VO, False, _reason(self.vo), cost_s=dt))
@@ -183,10 +229,12 @@ class SatlocSource:
                                         extra={"inliers": res.n_inliers, "grid_share": res.grid_share}))
         return [m]
 
-    def _layer3(self, t, gray, R, h) -> list:
-        dR = None if self._prev_R is None else self._prev_R.T @ R
+    def _layer3(self, t, gray, R, h, prev) -> list:
+        R_prev = self._prev_R if prev is None else prev[0]
+        dR = None if R_prev is None else R_prev.T @ R
+        kw = {} if prev is None else {"world_R_cam_prev": prev[0], "height_prev_m": prev[1]}
         c0 = time.perf_counter()
-        res = self.flow.process(t, gray, R, h, dR)
+        res = self.flow.process(t, gray, R, h, dR, **kw)
         dt = time.perf_counter() - c0
         if res is None:
             self.records.append(LayerRecord(t, LayerId.FLOW, False, _reason(self.flow), cost_s=dt))
@@ -201,10 +249,14 @@ class SatlocSource:
 
     def _layer1(self, t, gray, R, h, wTc, pred: NavPrediction) -> list:
         cfg = self.cfg
-        cov = np.eye(2) * 50.0 ** 2 if pred.cov_p is None else np.asarray(pred.cov_p)[:2, :2]
-        cov = cov + np.eye(2) * cfg.prior_sigma_min ** 2
+        if self.prior_fn is not None:
+            prior_en, cov = self.prior_fn(t)
+        else:
+            prior_en = wTc[:2, 3]
+            cov = np.eye(2) * 50.0 ** 2 if pred.cov_p is None else np.asarray(pred.cov_p)[:2, :2]
+        cov = np.asarray(cov, float) + np.eye(2) * cfg.prior_sigma_min ** 2
         c0 = time.perf_counter()
-        res = self.l1.localize(gray, self.K, self.dist, R, h, wTc[:2, 3], cov, t)
+        res = self.l1.localize(gray, self.K, self.dist, R, h, np.asarray(prior_en, float), cov, t)
         dt = time.perf_counter() - c0
         self._n_l1 += 1
         if self._keep_views and (self._n_l1 - 1) % self._keep_views == 0:
@@ -230,6 +282,7 @@ class SatlocFrontendInLoop:
     """:class:`~vgnav.estimation.frontend.FrameFrontend` adapter over :class:`SatlocSource`."""
 
     wants_covariance = True
+    wants_previous = True
 
     def __init__(self, source: SatlocSource) -> None:
         self.source = source
@@ -265,3 +318,74 @@ def run_satloc_kf_on_records(records: list[LayerRecord], t0: float, p0_en: np.nd
     vel.sort(key=lambda v: v.t)
     return run_satloc_kf(vel, fixes, cfg, t0, p0_en, P0, out_rate_hz=out_rate_hz, t_end=t_end)
 
+
+
+class SatlocKfInLoop:
+    """The paper-faithful SatLoc KF with its own front-end loop.
+
+    Run as a :class:`~vgnav.estimation.frontend.FrameFrontend` of a vgnav estimator
+    that gets *no* vision measurements (IMU, barometer and the fixes before the
+    denial only): that estimator plays the flight controller's INS and supplies
+    what SatLoc-Fusion takes from it, the attitude and height for the layers. The
+    KF's own state is Layer 1's retrieval prior, Layers 2/3 drive its prediction
+    and Layer 1 fixes update it at arrival (``cfg.delay``). Nothing is returned to
+    the INS. :attr:`trajectory` holds the KF's online estimate after each frame.
+    """
+
+    wants_covariance = False
+    wants_previous = True
+
+    def __init__(self, frames: FrameSource, pyramid: MapPyramid | None, cfg: SatlocPipelineConfig, t0_ns: int,
+                 t_start: float, p0_en: np.ndarray, P0: np.ndarray, kf_cfg: SatlocKfConfig = SatlocKfConfig()
+                 ) -> None:
+        from vgnav.satloc.kf import SatlocKf
+
+        kf_cfg = replace(kf_cfg, fusion=FusionMode.ADAPTIVE if cfg.adaptive else FusionMode.STATIC)
+        self.kf = SatlocKf(kf_cfg, float(t_start), np.asarray(p0_en, float), np.asarray(P0, float))
+        self.source = SatlocSource(frames, pyramid, replace(cfg, body_frame_odometry=False), t0_ns,
+                                   prior_fn=self._prior)
+        self.frame_times = self.source.frame_times
+        self.t_start = float(t_start)
+        self._pending_fixes: list[AbsoluteInput] = []
+        self.out_t: list[float] = []
+        self.out_p: list[np.ndarray] = []
+        self.out_cov: list[np.ndarray] = []
+
+    def _prior(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        return self.kf.state(), self.kf.cov()
+
+    def _deliver(self, t: float) -> None:
+        self._pending_fixes.sort(key=lambda f: f.arrival)
+        while self._pending_fixes and self._pending_fixes[0].arrival <= t + 1e-9:
+            self.kf.add_absolute(self._pending_fixes.pop(0))
+
+    def process(self, i: int, prediction: NavPrediction | None) -> list:
+        t = float(self.frame_times[i])
+        if prediction is None or t < self.t_start:
+            self.source.process(i, None)
+            return []
+        self._deliver(t)
+        n0 = len(self.source.records)
+        self.source.process(i, prediction)
+        for r in self.source.records[n0:]:
+            if not r.ok:
+                continue
+            conf = float(np.clip(r.confidence, 0.0, 1.0))
+            if r.layer is LayerId.VO:
+                self.kf.add_velocity(velocity_from_displacement(r.t_from, r.t, r.value, conf))
+            elif r.layer is LayerId.FLOW:
+                self.kf.add_velocity(VelocityInput(t=r.t, v_en=r.value, confidence=conf, source=Layer.FLOW,
+                                                   dt=r.t - r.t_from))
+            else:
+                self._pending_fixes.append(AbsoluteInput(t=r.t, arrival=r.arrival, p_en=r.value, cov=r.cov,
+                                                         confidence=conf))
+        if self.kf.t < t:
+            self.kf.advance(t)
+        self.out_t.append(t)
+        self.out_p.append(self.kf.state())
+        self.out_cov.append(self.kf.cov())
+        return []
+
+    @property
+    def records(self) -> list[LayerRecord]:
+        return self.source.records

@@ -137,7 +137,7 @@ class AbsoluteConfig:
     ransac_confidence: float = 0.999
     n_refine: int = 3
     guide_radius_m: float = 25.0
-    min_inliers: int = 15
+    min_inliers: int = 10
     max_scale_error: float = 0.15
     max_rotation_deg: float = 8.0
     max_anisotropy: float = 1.2

@@ -249,7 +249,9 @@ class FlowVelocity:
         self._last_v = None
 
     def process(self, t: float, gray: np.ndarray, world_R_cam: np.ndarray, height_m: float,
-                d_R_gyro: np.ndarray | None, v_prior_world: np.ndarray | None = None) -> FlowResult | None:
+                d_R_gyro: np.ndarray | None, v_prior_world: np.ndarray | None = None, *,
+                world_R_cam_prev: np.ndarray | None = None, height_prev_m: float | None = None
+                ) -> FlowResult | None:
         """Velocity over the interval since the previous frame.
 
         Args:
@@ -277,6 +279,11 @@ class FlowVelocity:
         reason = (RejectReason.FIRST_FRAME, "")
         if prev is not None and gray.shape != prev.gray.shape:
             prev = None
+        # The previous frame's attitude/height re-predicted from the same estimate (see VisualOdometry.process).
+        if prev is not None and world_R_cam_prev is not None and is_rotation(world_R_cam_prev, 1e-5):
+            prev.world_R_cam = np.asarray(world_R_cam_prev, np.float64)
+        if prev is not None and height_prev_m is not None and np.isfinite(height_prev_m) and height_prev_m > 0:
+            prev.height = float(height_prev_m)
         if prev is not None and not 0 < t - prev.t <= self.cfg.max_dt_s:
             reason = (RejectReason.TIME_GAP, f"dt = {t - prev.t:.3f} s")
             prev = None

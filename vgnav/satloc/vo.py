@@ -301,7 +301,8 @@ class VisualOdometry:
 
     # -- per-frame -----------------------------------------------------------
     def process(self, t: float, gray: np.ndarray, world_R_cam: np.ndarray, height_m: float,
-                d_prior_world: np.ndarray | None = None) -> VoResult | None:
+                d_prior_world: np.ndarray | None = None, *, world_R_cam_prev: np.ndarray | None = None,
+                height_prev_m: float | None = None) -> VoResult | None:
         """Measure the displacement since the previous frame.
 
         Args:
@@ -312,6 +313,11 @@ class VisualOdometry:
             d_prior_world: optional predicted camera displacement (E, N) since the
                 previous frame [m] (e.g. estimator velocity x dt); it only seeds
                 the LK search. None: the last measured displacement rescaled.
+            world_R_cam_prev, height_prev_m: the previous frame's attitude and height
+                re-predicted from the *same* estimate as ``world_R_cam`` (an estimator
+                in the loop updates between frames: using the stored, older attitude
+                would turn each update's attitude change into a false displacement,
+                height x angle). None: the values given with the previous frame.
 
         Returns:
             The :class:`VoResult`, or None (see :attr:`last_reason`).
@@ -324,6 +330,10 @@ class VisualOdometry:
         prev = self._prev
         if prev is not None and gray.shape != prev.gray.shape:
             prev = None
+        if prev is not None and world_R_cam_prev is not None and is_rotation(world_R_cam_prev, 1e-5):
+            prev.world_R_cam = np.asarray(world_R_cam_prev, np.float64)
+        if prev is not None and height_prev_m is not None and np.isfinite(height_prev_m) and height_prev_m > 0:
+            prev.height = float(height_prev_m)
         if prev is not None and not 0 < cur.t - prev.t <= self.cfg.max_dt_s:
             prev = None
             self._last_d = None

@@ -37,7 +37,7 @@ from vgnav.sim.sensors import (
 from vgnav.sim.truth import TruthTrajectory
 
 __all__ = [
-    "BARO_SENSOR_ID", "CAMERA_SENSOR_ID", "DEFAULT_T0_NS", "FIX_SENSOR_ID", "IMU_SENSOR_ID",
+    "BARO_SENSOR_ID", "CAMERA_SENSOR_ID", "SATMAP_SENSOR_ID", "DEFAULT_T0_NS", "FIX_SENSOR_ID", "IMU_SENSOR_ID",
     "BaroGenerator", "FixGenerator", "ImuGenerator", "SensorGenerator", "SimConfig",
     "SimContext", "default_sensors", "sensor_rng", "simulate",
 ]
@@ -46,6 +46,7 @@ IMU_SENSOR_ID = 1
 BARO_SENSOR_ID = 2
 FIX_SENSOR_ID = 3
 CAMERA_SENSOR_ID = 4
+SATMAP_SENSOR_ID = 5
 """Fixed per-sensor ids that select each sensor's random stream (never reuse one)."""
 
 DEFAULT_T0_NS = 1_700_000_000 * NS_PER_S
@@ -70,6 +71,8 @@ class SimConfig:
             nominal sigma of 0.01 m, no outliers); delays and outages still apply.
         t0_ns: stamp of the first IMU sample [ns].
         name: flight name (default ``sim_<scenario>_seed<seed>``).
+        origin: geodetic origin of the world frame (default: the scenario's; a
+            user map for the survey camera moves it into the map).
 
     Raises:
         VgnavError: on an invalid value.
@@ -87,6 +90,7 @@ class SimConfig:
     noise_free: bool = False
     t0_ns: int = DEFAULT_T0_NS
     name: str | None = None
+    origin: GeodeticOrigin | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.scenario, Scenario):
@@ -281,7 +285,8 @@ def simulate(config: SimConfig, sensors: Sequence[SensorGenerator] | None = None
     total = 1 + len(gens)
     duration = config.duration_s
     truth = build_truth(config.scenario, duration)
-    ctx = SimContext(config=config, truth=truth, origin=scenario_origin(config.scenario),
+    origin = config.origin if config.origin is not None else scenario_origin(config.scenario)
+    ctx = SimContext(config=config, truth=truth, origin=origin,
                      t0_ns=int(config.t0_ns), duration_s=duration)
     if progress is not None:
         progress(1, total)
@@ -296,7 +301,11 @@ def simulate(config: SimConfig, sensors: Sequence[SensorGenerator] | None = None
             progress(2 + i, total)
     if "imu" not in fields:
         raise VgnavError("no sensor generator produced the IMU")
+    described = _describe(config)
+    for gen in gens:
+        if hasattr(gen, "describe"):
+            described[gen.name] = gen.describe()
     return Flight(name=config.flight_name, origin=ctx.origin,
                   landmarks=scenario_landmarks(config.scenario),
-                  extra={"simulator": _describe(config)}, **fields)
+                  extra={"simulator": described}, **fields)
 
