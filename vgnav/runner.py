@@ -16,13 +16,14 @@ import numpy as np
 from vgnav.errors import VgnavError
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
 from vgnav.estimation.driver import RunResult, run_estimator
-from vgnav.estimation.factors import ImuModelConfig
 from vgnav.estimation.stream import StreamOptions, flight_stream, groundtruth_trajectory
 from vgnav.flight import NS_PER_S, Flight
 from vgnav.io.atomic import atomic_path
 from vgnav.io.tum import write_cov_csv, write_tum
 from vgnav.metrics.align import Alignment
 from vgnav.metrics.evaluate import EvalReport, evaluate
+from vgnav.pipelines.flight_vision import (Baseline, VisionContext, VisionOptions, frontends_for,
+                                          run_satloc_kf_on_flight, run_val_ekf_on_flight)
 from vgnav.trajectory import Trajectory
 
 
@@ -31,14 +32,18 @@ class RunOptions:
     """What ``run_flight`` runs.
 
     Attributes:
-        modes: back-ends to run, in order.
+        modes: back-ends to run, in order: :class:`EstimatorMode` (factor graph) or
+            :class:`~vgnav.pipelines.flight_vision.Baseline` (paper-faithful VAL EKF /
+            SatLoc KF).
         base: estimator options shared by all modes (mode and IMU noise are set per flight).
         stream: which sensors feed the estimators.
+        vision: camera front-ends (landmark poses or SatLoc layers), by what the flight has.
     """
 
-    modes: tuple[EstimatorMode, ...] = tuple(EstimatorMode)
+    modes: tuple = tuple(EstimatorMode)
     base: EstimatorConfig = field(default_factory=EstimatorConfig)
     stream: StreamOptions = field(default_factory=StreamOptions)
+    vision: VisionOptions = field(default_factory=VisionOptions)
 
 
 @dataclass(frozen=True)
@@ -66,19 +71,30 @@ def _evaluate(est: Trajectory, gt: Trajectory | None) -> EvalReport | None:
         return None
 
 
-def run_flight(flight: Flight, opts: RunOptions = RunOptions(), progress=None) -> dict[EstimatorMode, ModeOutcome]:
+def run_flight(flight: Flight, opts: RunOptions = RunOptions(), progress=None, *, vision_context=None
+               ) -> dict:
     """Run every requested mode over ``flight`` (measurements in arrival order).
+
+    Args:
+        vision_context: a prepared :class:`~vgnav.pipelines.flight_vision.VisionContext`
+            (e.g. with the simulator's in-memory frames); default: built from the flight.
 
     Raises:
         VgnavError: when the flight cannot be estimated (e.g. nothing to initialise from).
     """
     stream = flight_stream(flight, opts.stream)
     gt = groundtruth_trajectory(flight)
-    out: dict[EstimatorMode, ModeOutcome] = {}
+    ctx = vision_context or VisionContext(flight, opts.vision)
+    out: dict = {}
     for mode in opts.modes:
-        cfg = estimator_config(flight, mode, opts.base)
+        cfg = estimator_config(flight, EstimatorMode.FILTER if isinstance(mode, Baseline) else mode, opts.base)
         try:
-            res = run_estimator(stream, cfg)
+            if mode is Baseline.VAL_EKF:
+                res, _loop = run_val_ekf_on_flight(ctx, stream)
+            elif mode is Baseline.SATLOC_KF:
+                res, _loop = run_satloc_kf_on_flight(ctx, stream, cfg)
+            else:
+                res = run_estimator(stream, cfg, frontends=frontends_for(ctx))
         except ValueError as exc:
             raise VgnavError(f"{flight.name}: {mode.value}: {exc}") from exc
         out[mode] = ModeOutcome(res, _evaluate(res.final, gt),

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 from vgnav.errors import VgnavError
@@ -12,10 +11,11 @@ from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
 from vgnav.estimation.stream import StreamOptions, groundtruth_trajectory
 from vgnav.estimation.timeline import TimelineConfig
 from vgnav.io.flight_reader import read_flight
+from vgnav.pipelines.flight_vision import Baseline, VisionMode, VisionOptions
 from vgnav.progress import Progress
 from vgnav.runner import RunOptions, comparison_table, run_flight, write_outputs
 
-MODE_CHOICES = [m.value for m in EstimatorMode] + ["all"]
+MODE_CHOICES = [m.value for m in EstimatorMode] + [b.value for b in Baseline] + ["all"]
 
 
 def add_estimator_options(p: argparse.ArgumentParser) -> None:
@@ -33,6 +33,13 @@ def add_estimator_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--filter-lag", type=float, default=d.filter_lag, metavar="S",
                    help="window of the EKF-compatible filter in seconds; must exceed the largest fix "
                         f"delay for --delay-policy capture (default: {d.filter_lag:g})")
+    p.add_argument("--vision", choices=[v.value for v in VisionMode], default=VisionMode.AUTO.value,
+                   help="camera front-end: 'landmarks' (known landmarks -> COPOSIT poses, VAL), 'satloc' "
+                        "(satellite map fixes + homography VO + flow velocity), 'none', or 'auto' (landmarks "
+                        "when the flight has landmarks.csv, satloc when flight.yaml names a map; default)")
+    p.add_argument("--fix-until", type=float, default=None, metavar="S",
+                   help="use absolute fixes only before S seconds from the first IMU sample (GNSS denial "
+                        "after that; default: all fixes)")
 
 
 def options_from_args(args: argparse.Namespace, modes: tuple[EstimatorMode, ...]) -> RunOptions:
@@ -45,13 +52,21 @@ def options_from_args(args: argparse.Namespace, modes: tuple[EstimatorMode, ...]
     base = EstimatorConfig(delay_policy=DelayPolicy(args.delay_policy),
                            timeline=TimelineConfig(keyframe_rate_hz=args.keyframe_rate),
                            fixed_lag=args.lag, filter_lag=args.filter_lag)
-    stream = StreamOptions(use_fix=not getattr(args, "no_fix", False), use_baro=not getattr(args, "no_baro", False))
-    return RunOptions(modes=modes, base=base, stream=stream)
+    fix_until = getattr(args, "fix_until", None)
+    if fix_until is not None and not fix_until >= 0:
+        raise VgnavError(f"--fix-until must be >= 0 seconds, got {fix_until}")
+    stream = StreamOptions(use_fix=not getattr(args, "no_fix", False), use_baro=not getattr(args, "no_baro", False),
+                           fix_until=fix_until)
+    out = Path(getattr(args, "out", ".") or ".")
+    vision = VisionOptions(mode=VisionMode(getattr(args, "vision", "auto")), cache_dir=out / ".map-cache")
+    return RunOptions(modes=modes, base=base, stream=stream, vision=vision)
 
 
-def parse_modes(text: str) -> tuple[EstimatorMode, ...]:
-    """``all`` or one mode name."""
-    return tuple(EstimatorMode) if text == "all" else (EstimatorMode(text),)
+def parse_modes(text: str) -> tuple:
+    """``all`` (the four factor-graph modes) or one mode name (a back-end or a baseline)."""
+    if text == "all":
+        return tuple(EstimatorMode)
+    return (Baseline(text),) if text in {b.value for b in Baseline} else (EstimatorMode(text),)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -65,7 +80,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("flight", metavar="FLIGHT", help="flight directory (docs/flight-format.md)")
     p.add_argument("--mode", choices=MODE_CHOICES, default="all",
                    help="batch (whole flight, Levenberg-Marquardt), isam2 (incremental smoother), fixed-lag "
-                        "(iSAM2 with a bounded window), filter (EKF-compatible), or all (default: all)")
+                        "(iSAM2 with a bounded window), filter (EKF-compatible), all (those four; default), or a "
+                        "paper baseline: val-ekf (the VAL paper's 9-state COPOSIT EKF; needs cam0 + landmarks) or "
+                        "satloc-kf (the SatLoc-Fusion Kalman filter; needs cam0 + a satellite map)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if needed)")
     p.add_argument("--rerun", metavar="FILE.rrd", default=None,
                    help="also write a Rerun recording comparing the modes with ground truth")

@@ -118,14 +118,20 @@ def baro_factor(i: int, m: BaroAltitude) -> gtsam.BarometricFactor:
 
 def landmark_pose_factor(i: int, m: LandmarkPoseFix) -> gtsam.PriorFactorPose3:
     """Full-pose prior on X(i) from a landmark PnP/COPOSIT solve."""
-    return gtsam.PriorFactorPose3(X(i), gtsam.Pose3(m.world_T_body),
-                                  gtsam.noiseModel.Gaussian.Covariance(np.array(m.cov)))
+    return gtsam.PriorFactorPose3(X(i), gtsam.Pose3(m.world_T_body), _model(m.cov, m.robust))
 
 
 def relative_pose_factor(i: int, j: int, m: RelativePose) -> gtsam.BetweenFactorPose3:
     """Relative pose X(i)^-1 X(j) (visual odometry)."""
-    return gtsam.BetweenFactorPose3(X(i), X(j), gtsam.Pose3(m.from_T_to),
-                                    gtsam.noiseModel.Gaussian.Covariance(np.array(m.cov)))
+    return gtsam.BetweenFactorPose3(X(i), X(j), gtsam.Pose3(m.from_T_to), _model(m.cov, m.robust))
+
+
+def _model(cov: np.ndarray, robust: bool, huber_k: float = 1.345) -> gtsam.noiseModel.Base:
+    """Gaussian noise model, wrapped in a Huber kernel when ``robust``."""
+    model = gtsam.noiseModel.Gaussian.Covariance(np.array(cov))
+    if robust:
+        model = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), model)
+    return model
 
 
 # --- pure residual functions (frame-explicit) and their custom factors --------

@@ -162,12 +162,14 @@ class LandmarkPoseFix:
         world_T_body: 4x4 rigid transform (body pose in the world).
         cov: 6x6 covariance in GTSAM Pose3 tangent order [rot (rad), trans (m)], body frame.
         arrival: availability time [s].
+        robust: use a robust (Huber) kernel (a wrong match can survive the solver's checks).
     """
 
     t: float
     world_T_body: np.ndarray
     cov: np.ndarray
     arrival: float | None = None
+    robust: bool = False
 
     def __post_init__(self) -> None:
         _check_time(self.t, self.arrival)
@@ -184,6 +186,7 @@ class RelativePose(_Interval):
         from_T_to: 4x4 pose of body(t_to) in body(t_from).
         cov: 6x6 covariance, GTSAM Pose3 tangent order [rot, trans].
         arrival: availability time [s].
+        robust: use a robust (Huber) kernel.
     """
 
     t_from: float
@@ -191,6 +194,7 @@ class RelativePose(_Interval):
     from_T_to: np.ndarray
     cov: np.ndarray
     arrival: float | None = None
+    robust: bool = False
 
     def __post_init__(self) -> None:
         self._check_interval()

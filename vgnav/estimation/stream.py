@@ -22,12 +22,15 @@ class StreamOptions:
 
     Attributes:
         use_fix: absolute position fixes (fix0).
+        fix_until: use only fixes captured before this time [s since the first IMU
+            sample] (GNSS denial from then on); None: all.
         use_baro: barometer (baro0).
         baro_sigma: barometer sigma when sensor.yaml gives none [m].
         robust_fixes: Huber kernel on fixes.
     """
 
     use_fix: bool = True
+    fix_until: float | None = None
     use_baro: bool = True
     baro_sigma: float = 0.5
     robust_fixes: bool = True
@@ -43,6 +46,8 @@ def flight_stream(flight: Flight, opts: StreamOptions = StreamOptions()) -> Meas
         tc = ns_to_s(fx.stamps_ns, t0)
         ta = ns_to_s(fx.arrival_ns, t0)
         for k in range(tc.size):
+            if opts.fix_until is not None and tc[k] >= opts.fix_until:
+                continue
             meas.append(PositionFix(t=float(tc[k]), p_world=fx.position[k], cov=np.asarray(fx.sigma[k]) ** 2,
                                     arrival=float(ta[k]), robust=opts.robust_fixes))
     if opts.use_baro and flight.baro is not None:

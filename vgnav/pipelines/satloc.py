@@ -211,7 +211,7 @@ class SatlocSource:
         cov = np.zeros((6, 6))
         cov[:3, :3] = np.eye(3) * self.cfg.odometry_rot_sigma ** 2
         cov[3:, 3:] = Ri.T @ cw @ Ri
-        return [RelativePose(t_from=float(t_from), t_to=float(m.t), from_T_to=rel, cov=cov)]
+        return [RelativePose(t_from=float(t_from), t_to=float(m.t), from_T_to=rel, cov=cov, robust=True)]
 
     def _layer2(self, t, gray, R, h, prev) -> list:
         c0 = time.perf_counter()

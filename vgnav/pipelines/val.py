@@ -251,7 +251,7 @@ class LandmarkPoseSource:
             return None
         self._last_ok = t
         self._record(FrameRecord(status=FrameStatus.ACCEPTED, time_solve=t_solve, **base))
-        return body_pose_fix(sol, self.body_T_cam, t)
+        return replace(body_pose_fix(sol, self.body_T_cam, t), robust=True)
 
 
 class LandmarkFrontendInLoop:
