@@ -16,7 +16,7 @@ from vgnav import __version__
 from vgnav.errors import VgnavError
 
 # Subcommand modules, in the order ``--help`` lists them.
-COMMANDS = ("simulate", "info", "eval", "run", "demo")
+COMMANDS = ("simulate", "info", "eval", "run", "demo", "afrc_landing", "satloc_survey")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -38,7 +38,8 @@ from vgnav.flight import ns_to_s
 from vgnav.trajectory import Trajectory, xyzw_to_wxyz
 from vgnav.vision.frames import FrameSource
 from vgnav.vision.landmarks_fe import LandmarkFrontend, LandmarkFrontendConfig
-from vgnav.vision.pose_solvers import PoseRejection, SolverConfig, body_pose_fix, solve_landmark_pose
+from vgnav.vision.pose_solvers import (PoseRejection, PoseSolution, SolverConfig, body_pose_fix,
+                                       solve_landmark_pose)
 
 __all__ = ["LandmarkSelection", "select_landmarks", "FrameRecord", "FrameStatus", "LandmarkFrontendInLoop", "LandmarkPoseSource", "ValEkfLoopResult",
            "ValPipelineConfig", "image_shift_vote", "rotate_camera_by_shift", "run_val_ekf_loop"]
@@ -79,7 +80,8 @@ class ValPipelineConfig:
     """Options of the VAL front-end chain.
 
     Attributes:
-        frontend: landmark detection and matching.
+        frontend: landmark detection and matching (with the common-shift consensus: plain
+            nearest matching took the paint under a cone ~30 % of the time at 4K).
         solver: pose solver (COPOSIT by default) and its checks; the pixel sigma
             (0.6 px) is what the simulated cone blobs achieve (residuals 0.1-0.4 px).
         landmarks: which landmarks the pose is solved from.
@@ -91,7 +93,7 @@ class ValPipelineConfig:
             for plots and Rerun (0: none).
     """
 
-    frontend: LandmarkFrontendConfig = field(default_factory=LandmarkFrontendConfig)
+    frontend: LandmarkFrontendConfig = field(default_factory=lambda: LandmarkFrontendConfig(shift_consensus=True))
     solver: SolverConfig = field(default_factory=lambda: SolverConfig(pixel_sigma=0.6))
     landmarks: LandmarkSelection = LandmarkSelection.CONES
     min_matches: int = 4
@@ -164,6 +166,8 @@ def image_shift_vote(pred_uv: np.ndarray, det_uv: np.ndarray, radius: float, bin
     for p in np.unique(pi[near]):
         cand = o[near & (pi == p)]
         shift.append(cand[np.argmin(np.linalg.norm(cand - centre, axis=1))])
+    if len(shift) < min_support:
+        return None
     return np.mean(shift, axis=0), support
 
 
@@ -209,8 +213,25 @@ class LandmarkPoseSource:
     def _record(self, rec: FrameRecord) -> None:
         self.records.append(rec)
 
+    def _attempt(self, gray: np.ndarray, wTc: np.ndarray):
+        """Match and solve from one predicted camera pose: (FrameMatches, solution or status, solve time)."""
+        fm = self.frontend.process(gray, self.camera, wTc, self.names, self.points)
+        if fm.n_visible < self.cfg.min_matches:
+            return fm, FrameStatus.NOT_IN_VIEW, float("nan")
+        if fm.n_matched < self.cfg.min_matches:
+            return fm, FrameStatus.TOO_FEW, float("nan")
+        down_cam = wTc[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+        t1 = time.perf_counter()
+        sol = solve_landmark_pose(fm.points_enu, fm.uv_detected, self.camera.K, self.camera.dist_coeffs,
+                                  self.cfg.solver, down_cam=down_cam)
+        return fm, sol, time.perf_counter() - t1
+
     def solve(self, i: int, world_T_body_pred: np.ndarray | None) -> LandmarkPoseFix | None:
-        """The landmark pose of frame i from the predicted body pose (None: no measurement)."""
+        """The landmark pose of frame i from the predicted body pose (None: no measurement).
+
+        The prediction is tried first; only if that gives no pose while the source is
+        (re)acquiring is the voted image shift applied and the frame tried again.
+        """
         t = float(self.frame_times[i])
         if world_T_body_pred is None:
             self._record(FrameRecord(t=t, status=FrameStatus.NO_PRIOR))
@@ -219,38 +240,34 @@ class LandmarkPoseSource:
         wTc = np.asarray(world_T_body_pred, float) @ self.body_T_cam
         gray = self.frames.gray(i)
         t_start = time.perf_counter()
+        fm, sol, t_solve = self._attempt(gray, wTc)
         shift = None
-        if t - self._last_ok > cfg.reacquire_after_s:
+        if not isinstance(sol, PoseSolution) and t - self._last_ok > cfg.reacquire_after_s:
             wide = self._wide.process(gray, self.camera, wTc, self.names, self.points)
             vote = image_shift_vote(wide.uv_visible, wide.detections, self._acq_radius)
             if vote is not None:
                 shift = vote[0]
-                wTc = rotate_camera_by_shift(wTc, shift, self.camera.fx, self.camera.fy)
-        fm = self.frontend.process(gray, self.camera, wTc, self.names, self.points)
-        t_dm = time.perf_counter() - t_start
-        n_pred, n_det, n_m = fm.n_visible, fm.n_detections, fm.n_matched
+                fm2, sol2, ts2 = self._attempt(gray, rotate_camera_by_shift(wTc, shift, self.camera.fx,
+                                                                            self.camera.fy))
+                if isinstance(sol2, PoseSolution) or not isinstance(sol, PoseRejection):
+                    fm, sol, t_solve = fm2, sol2, ts2
+                else:
+                    shift = None
+        t_dm = time.perf_counter() - t_start - (t_solve if np.isfinite(t_solve) else 0.0)
         overlay = None
         if cfg.overlay_every and len(self.records) % cfg.overlay_every == 0:
             overlay = (fm.uv_visible, fm.detections, fm.uv_predicted, fm.uv_detected)
-        base = dict(t=t, n_predicted=n_pred, n_detections=n_det, n_matched=n_m, time_detect_match=t_dm,
+        base = dict(t=t, n_predicted=fm.n_visible, n_detections=fm.n_detections, n_matched=fm.n_matched,
+                    time_detect_match=t_dm, time_solve=t_solve,
                     shift_px=None if shift is None else (float(shift[0]), float(shift[1])), overlay=overlay)
-        if n_pred < cfg.min_matches:
-            self._record(FrameRecord(status=FrameStatus.NOT_IN_VIEW, **base))
+        if isinstance(sol, FrameStatus):
+            self._record(FrameRecord(status=sol, **base))
             return None
-        if n_m < cfg.min_matches:
-            self._record(FrameRecord(status=FrameStatus.TOO_FEW, **base))
-            return None
-        down_cam = wTc[:3, :3].T @ np.array([0.0, 0.0, -1.0])
-        t1 = time.perf_counter()
-        sol = solve_landmark_pose(fm.points_enu, fm.uv_detected,
-                                  self.camera.K, self.camera.dist_coeffs, cfg.solver, down_cam=down_cam)
-        t_solve = time.perf_counter() - t1
         if isinstance(sol, PoseRejection):
-            self._record(FrameRecord(status=FrameStatus.REJECTED, reason=f"{sol.reason.name}: {sol.detail}",
-                                     time_solve=t_solve, **base))
+            self._record(FrameRecord(status=FrameStatus.REJECTED, reason=f"{sol.reason.name}: {sol.detail}", **base))
             return None
         self._last_ok = t
-        self._record(FrameRecord(status=FrameStatus.ACCEPTED, time_solve=t_solve, **base))
+        self._record(FrameRecord(status=FrameStatus.ACCEPTED, **base))
         return replace(body_pose_fix(sol, self.body_T_cam, t), robust=True)
 
 
