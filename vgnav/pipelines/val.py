@@ -80,8 +80,9 @@ class ValPipelineConfig:
     """Options of the VAL front-end chain.
 
     Attributes:
-        frontend: landmark detection and matching (with the common-shift consensus: plain
-            nearest matching took the paint under a cone ~30 % of the time at 4K).
+        frontend: landmark detection and matching. The front-end's common-shift consensus
+            stays off: with the equally spaced lead-in cones it can slide every cone onto
+            its neighbour (measured: 7 m height bias on the AFRC approach).
         solver: pose solver (COPOSIT by default) and its checks; the pixel sigma
             (0.6 px) is what the simulated cone blobs achieve (residuals 0.1-0.4 px).
         landmarks: which landmarks the pose is solved from.
@@ -93,7 +94,7 @@ class ValPipelineConfig:
             for plots and Rerun (0: none).
     """
 
-    frontend: LandmarkFrontendConfig = field(default_factory=lambda: LandmarkFrontendConfig(shift_consensus=True))
+    frontend: LandmarkFrontendConfig = field(default_factory=LandmarkFrontendConfig)
     solver: SolverConfig = field(default_factory=lambda: SolverConfig(pixel_sigma=0.6))
     landmarks: LandmarkSelection = LandmarkSelection.CONES
     min_matches: int = 4
