@@ -32,6 +32,7 @@ from vgnav.pipelines.satloc import SatlocFrontendInLoop, SatlocKfInLoop, SatlocP
 from vgnav.pipelines.val import (LandmarkFrontendInLoop, LandmarkPoseSource, LandmarkSelection, ValPipelineConfig,
                                  run_val_ekf_loop)
 from vgnav.trajectory import Trajectory
+from vgnav.vision.landmark_detectors import Detector
 
 __all__ = ["Baseline", "CachedFrames", "VisionContext", "VisionMode", "VisionOptions", "flight_map_pyramid", "frontends_for", "resolve_vision",
            "run_satloc_kf_on_flight", "run_val_ekf_on_flight"]
@@ -137,8 +138,12 @@ def _frames(flight: Flight, opts: VisionOptions, frames=None):
 
 
 def _val_cfg(flight: Flight, opts: VisionOptions) -> ValPipelineConfig:
-    # Night: every landmark is a light (the FATO/SA corners too); by day the cones only.
-    return replace(opts.val, landmarks=LandmarkSelection.ALL) if _night(flight) else opts.val
+    """Night: every landmark is a light (the FATO/SA corners too), found by the bright-blob
+    light detector; by day the cones only, with Harris + blob detection."""
+    if not _night(flight):
+        return opts.val
+    return replace(opts.val, landmarks=LandmarkSelection.ALL,
+                   frontend=replace(opts.val.frontend, detector=Detector.BLOBS))
 
 
 def flight_map_pyramid(flight: Flight, opts: VisionOptions):
