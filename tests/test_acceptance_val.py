@@ -33,3 +33,18 @@ def test_afrc_landing_smoother_with_landmark_poses(tmp_path):
     e = np.linalg.norm(tr.p[t10] - gt.interpolate(tr.t[t10]).p, axis=1)
     assert e.max() == pytest.approx(fin["final10"]["norm_max"], rel=1e-9)
     assert (tmp_path / "tables.txt").read_text().count("Table") >= 3
+
+
+def test_afrc_night_landing_with_the_light_detector(tmp_path):
+    """Night: all 20 landmarks are lights, found by the bright-blob detector.
+
+    Measured (seed 1, 10 Hz): iSAM2 smoothed mean |error| while poses are accepted
+    0.04 / 0.05 / 0.05 m, final 10 s max 0.66 m. Run here at 5 Hz to save time.
+    """
+    cfg = AfrcConfig(night=True, camera_rate=5.0, modes=(EstimatorMode.ISAM2,), val_ekf=False, rerun=False,
+                     plots=False)
+    rep = run_afrc_landing(cfg, tmp_path)
+    fin = rep.metrics["errors"]["isam2-final"]
+    assert fin["with"]["n"] > 300
+    assert max(fin["with"]["mean_abs"]) < 1.0, fin["with"]     # the issue's 1 m per axis
+    assert fin["final10"]["norm_max"] < 5.0, fin["final10"]
