@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vgnav.estimation.config import EstimatorConfig, EstimatorMode
-from vgnav.estimation.driver import MeasurementStream, run_estimator
+from vgnav.estimation.driver import run_estimator
 from vgnav.estimation.frontend import FrameFrontend, NavPrediction
 from tests.test_backends import _straight_flight
 

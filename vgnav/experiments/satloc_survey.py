@@ -499,7 +499,8 @@ def _tables(cfg: SatlocSurveyConfig, m: dict) -> str:
             line = f"  {row.label:<30}"
             kf = rd.get("satloc-kf", {}).get("online") if cfg.baseline else None
             if cfg.baseline:
-                line += f" | {_f(kf and kf['mle'], 7)} {_f(kf and kf['success'], 5, 1, 100)}% {_f(kf and kf['rate_hz'], 5, 1)}"
+                line += (f" | {_f(kf and kf['mle'], 7)} {_f(kf and kf['success'], 5, 1, 100)}% "
+                         f"{_f(kf and kf['rate_hz'], 5, 1)}")
             v = rd.get("vgnav", {})
             on, fi = v.get("online"), v.get("final")
             ratio = (kf["mle"] / on["mle"]) if (kf and on and kf["mle"] and on["mle"]) else None
@@ -507,7 +508,7 @@ def _tables(cfg: SatlocSurveyConfig, m: dict) -> str:
                      f"{_f(on and on['rate_hz'], 5, 1)} | {_f(ratio, 8)}")
             lines.append(line)
         lines += ["", "Layers in the vgnav runs: accepted/attempts, mean confidence, median error "
-                      f"(L1 fix [m], L2 displacement [m], L3 velocity [m/s])"]
+                      "(L1 fix [m], L2 displacement [m], L3 velocity [m/s])"]
         for row in cfg.rows:
             lay = d["rows"].get(row.value, {}).get("vgnav", {}).get("layers", {})
             parts = []
@@ -524,14 +525,15 @@ def _tables(cfg: SatlocSurveyConfig, m: dict) -> str:
         lines += ["", "  run wall time [s]: " + ", ".join(walls),
                   f"  seed total (simulation, map, rendering, runs, outputs) [s]: {_f(d['wall_s'], 0, 0)}", ""]
     if len(m["seeds"]) > 1:
-        lines += [f"Mean over seeds {', '.join(m['seeds'])}: MLE [m] / success [%]"]
+        lines += [f"Mean over seeds {', '.join(m['seeds'])}: online MLE [m] / success [%]"]
         for row in cfg.rows:
             parts = []
             for e, key in ((e, "online") for e in ests):
                 xs = [d["rows"].get(row.value, {}).get(e, {}).get(key) for d in m["seeds"].values()]
                 mle = [x["mle"] for x in xs if x and x["mle"] is not None]
                 suc = [x["success"] for x in xs if x and x["success"] is not None]
-                parts.append(f"{e} {_f(np.mean(mle) if mle else None, 7)} / {_f(np.mean(suc) if suc else None, 5, 1, 100)}")
+                parts.append(f"{e} {_f(np.mean(mle) if mle else None, 7)} / "
+                             f"{_f(np.mean(suc) if suc else None, 5, 1, 100)}")
             lines.append(f"  {row.label:<30} " + "   ".join(parts))
         lines.append("")
     c = m["layer_cost_ms"]
@@ -557,9 +559,12 @@ def _write_json(path: Path, obj: dict) -> Path:
 
 # ------------------------------------------------------------------ plots and Rerun
 
-def _layer_series(records, layer: LayerId) -> tuple[np.ndarray, np.ndarray]:
+def _layer_series(records, layer: LayerId, max_gap: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+    """(t, confidence) of a layer's accepted outputs; a NaN after each gap over ``max_gap`` [s] breaks plot lines."""
     ok = [r for r in records if r.layer is layer and r.ok]
-    return np.array([r.t for r in ok]), np.array([r.confidence for r in ok])
+    t, c = np.array([r.t for r in ok]), np.array([r.confidence for r in ok])
+    cut = np.flatnonzero(np.diff(t) > max_gap) + 1
+    return np.insert(t, cut, t[cut - 1] if cut.size else []), np.insert(c, cut, np.nan)
 
 
 def _herr(traj: Trajectory, gt: Trajectory) -> tuple[np.ndarray, np.ndarray]:
@@ -594,7 +599,7 @@ def _plots(out: Path, s: _Seed, runs: list[SurveyRun]) -> list[Path]:
                                             title=f"SatLoc survey, seed {s.seed}: trajectories (ENU)"))
     if full:
         files.append(plots.plot_series(out / f"layer_confidence_{tag}.png",
-                                       {LAYER_NAMES[k]: _layer_series(full[0].records, k) for k in LayerId},
+                                       {LAYER_NAMES[k]: _layer_series(full[0].records, k, 2.0) for k in LayerId},
                                        ylabel="confidence", title="Layer confidences (vgnav, full pipeline)"))
     err = {k: _herr(v, s.gt) for k, v in named.items()}
     files.append(plots.plot_series(out / f"horizontal_error_{tag}.png", err, ylabel="horizontal error [m]",
