@@ -33,7 +33,7 @@ import io  # noqa: E402
 import pstats  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from dataclasses import dataclass, replace  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
 from importlib import metadata  # noqa: E402
 from unittest import mock  # noqa: E402
 
