@@ -25,7 +25,8 @@ def add_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-rate", type=float, default=d.camera_rate, metavar="HZ",
                    help=f"nadir camera frame rate (default: {d.camera_rate:g})")
     p.add_argument("--resolution", default=f"{d.resolution[0]}x{d.resolution[1]}", metavar="WxH",
-                   help=f"nadir camera resolution at 70 deg horizontal FOV (default: {d.resolution[0]}x{d.resolution[1]})")
+                   help="nadir camera resolution at 70 deg horizontal FOV "
+                        f"(default: {d.resolution[0]}x{d.resolution[1]})")
     p.add_argument("--mode", choices=[m.value for m in EstimatorMode], default=d.mode.value,
                    help=f"vgnav back-end fed with the SatLoc layers (default: {d.mode.value})")
     p.add_argument("--no-ablation", action="store_true",

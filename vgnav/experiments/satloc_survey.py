@@ -151,7 +151,8 @@ class SurveyRun:
     """One estimator run on one flight under one ablation row.
 
     Attributes:
-        online: the causal estimate (the KF's per-frame output; vgnav's newest-state estimate).
+        online: the causal estimate (the KF's per-frame output; vgnav's newest-state estimate;
+            for ``batch``, which has none, the final one).
         final: vgnav's final (smoothed) estimate; None for the KF.
         records: every layer output of the run. views: Layer 1 ``(t, gray, AbsoluteFixResult)``
             kept for display (full vgnav run only). wall_s: run time [s].
