@@ -22,7 +22,6 @@ Outputs: ``tables.txt``, ``metrics.json``, ``*.png``, ``afrc_landing.rrd``.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -32,7 +31,7 @@ import numpy as np
 from vgnav.estimation.config import EstimatorConfig, EstimatorMode
 from vgnav.estimation.driver import run_estimator
 from vgnav.estimation.stream import StreamOptions, flight_stream, groundtruth_trajectory
-from vgnav.io.atomic import atomic_path
+from vgnav.io.atomic import write_json_atomic, write_text_atomic
 from vgnav.pipelines.flight_vision import (CachedFrames, VisionContext, VisionMode, VisionOptions, frontends_for,
                                           run_val_ekf_on_flight)
 from vgnav.pipelines.val import FrameStatus, ValPipelineConfig
@@ -244,15 +243,11 @@ def _tables(cfg, trajs, gt, accepted_t, tol, touchdown, t_start, stage, wall, re
 
 
 def _write_text(path: Path, text: str) -> Path:
-    with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
-    return path
+    return write_text_atomic(path, text)
 
 
 def _write_json(path: Path, obj: dict) -> Path:
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=2, allow_nan=False, default=float), encoding="utf-8")
-    return path
+    return write_json_atomic(path, obj, default=float)
 
 
 def _no_landmark_spans(t0: float, t1: float, accepted_t: np.ndarray, tol: float) -> list[tuple[float, float]]:

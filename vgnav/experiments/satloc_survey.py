@@ -26,7 +26,6 @@ once, shared copy-on-write).
 
 from __future__ import annotations
 
-import json
 import multiprocessing
 import time
 from contextlib import contextmanager
@@ -41,7 +40,7 @@ from vgnav.estimation.config import EstimatorConfig, EstimatorMode
 from vgnav.estimation.driver import run_estimator
 from vgnav.estimation.stream import StreamOptions, flight_stream, groundtruth_trajectory
 from vgnav.geo import LocalFrame
-from vgnav.io.atomic import atomic_path
+from vgnav.io.atomic import write_json_atomic, write_text_atomic
 from vgnav.maps.pyramid import MapPyramid
 from vgnav.maps.tiles import MapSource, tiles_from_enu_raster
 from vgnav.metrics.stats import SUCCESS_THRESHOLD_M, success_rate
@@ -547,15 +546,11 @@ def _tables(cfg: SatlocSurveyConfig, m: dict) -> str:
 
 
 def _write_text(path: Path, text: str) -> Path:
-    with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
-    return path
+    return write_text_atomic(path, text)
 
 
 def _write_json(path: Path, obj: dict) -> Path:
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=2, allow_nan=False), encoding="utf-8")
-    return path
+    return write_json_atomic(path, obj)
 
 
 # ------------------------------------------------------------------ plots and Rerun

@@ -15,7 +15,6 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 
@@ -24,7 +23,7 @@ import numpy as np
 from vgnav.errors import FormatError, VgnavError
 from vgnav.flight import BaroData, CameraData, FixData, Flight, GroundTruth, ImuData, Landmarks
 from vgnav.io import flight_reader as fr
-from vgnav.io.atomic import atomic_path
+from vgnav.io.atomic import atomic_path, replace_dir
 from vgnav.io.csvio import Kind, write_table
 from vgnav.io.sensor_yaml import (baro_yaml_text, camera_yaml_text, flight_yaml_text,
                                   imu_yaml_text)
@@ -222,7 +221,7 @@ def write_flight(flight: Flight, out_dir: str | Path, *, overwrite: bool = False
         if flight.landmarks is not None:
             _write_landmarks(tmp / fr.LANDMARKS_CSV, flight.landmarks)
         _verify(tmp, out, check_images=image_writer is not None or _has_images(flight))
-        _replace(tmp, out)
+        replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -247,16 +246,3 @@ def _verify(tmp: Path, out: Path, *, check_images: bool) -> None:
                           line=exc.line, field=exc.field) from None
 
 
-def _replace(tmp: Path, out: Path) -> None:
-    """Rename ``tmp`` to ``out``, moving an existing ``out`` aside first."""
-    if not out.exists():
-        os.rename(tmp, out)
-        return
-    old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-    os.rename(out, old)
-    try:
-        os.rename(tmp, out)
-    except BaseException:
-        os.rename(old, out)
-        raise
-    shutil.rmtree(old, ignore_errors=True)

@@ -33,7 +33,6 @@ import math
 import os
 import shutil
 import tempfile
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +40,7 @@ import cv2
 import numpy as np
 
 from vgnav.errors import VgnavError
+from vgnav.io.atomic import replace_dir
 from vgnav.geo import LocalFrame
 from vgnav.sim.terrain import (
     AMP, BRI, PA, PB, PC, Surface, TerrainScene, TerrainSpec, paint_bands,
@@ -346,17 +346,7 @@ def write_satellite_tiles(out_dir: str | Path, image: np.ndarray, east0: float, 
             for t in records:
                 fh.write(f'"{t.filename}",{t.top_left_lat!r},{t.top_left_lon!r},'
                          f'{t.bottom_right_lat!r},{t.bottom_right_lon!r}\n')
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-            os.rename(out, old)
-            try:
-                os.rename(tmp, out)
-            except BaseException:
-                os.rename(old, out)
-                raise
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, out)
+        replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
