@@ -61,6 +61,7 @@ import numpy as np
 
 from vgnav.estimation.measurements import WorldVelocity
 from vgnav.satloc.nadir import (
+    repredict_previous,
     NADIR_BODY_R_CAM,
     RejectReason,
     focal_px,
@@ -279,11 +280,8 @@ class FlowVelocity:
         reason = (RejectReason.FIRST_FRAME, "")
         if prev is not None and gray.shape != prev.gray.shape:
             prev = None
-        # The previous frame's attitude/height re-predicted from the same estimate (see VisualOdometry.process).
-        if prev is not None and world_R_cam_prev is not None and is_rotation(world_R_cam_prev, 1e-5):
-            prev.world_R_cam = np.asarray(world_R_cam_prev, np.float64)
-        if prev is not None and height_prev_m is not None and np.isfinite(height_prev_m) and height_prev_m > 0:
-            prev.height = float(height_prev_m)
+        if prev is not None:
+            repredict_previous(prev, world_R_cam_prev, height_prev_m)
         if prev is not None and not 0 < t - prev.t <= self.cfg.max_dt_s:
             reason = (RejectReason.TIME_GAP, f"dt = {t - prev.t:.3f} s")
             prev = None

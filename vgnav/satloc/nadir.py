@@ -343,3 +343,17 @@ def patch_similarity(gray_from: np.ndarray, p_from: np.ndarray, gray_to: np.ndar
     den = np.sqrt(np.sum(a0 * a0, axis=1) * np.sum(b0 * b0, axis=1))
     ncc = np.where(den > 1e-12, np.sum(a0 * b0, axis=1) / np.maximum(den, 1e-12), 0.0)
     return ssd, ncc
+
+
+def repredict_previous(prev_frame, world_R_cam_prev: np.ndarray | None, height_prev_m: float | None) -> None:
+    """Replace a stored previous frame's attitude and height by values re-predicted from the
+    *current* estimate (None or invalid values keep the stored ones).
+
+    An estimator in the loop updates between frames; comparing the new frame with the
+    attitude stored at the previous one would turn each update's attitude change into a
+    false motion (height x angle). ``prev_frame`` needs ``world_R_cam`` and ``height``.
+    """
+    if world_R_cam_prev is not None and is_rotation(world_R_cam_prev, 1e-5):
+        prev_frame.world_R_cam = np.asarray(world_R_cam_prev, np.float64)
+    if height_prev_m is not None and np.isfinite(height_prev_m) and height_prev_m > 0:
+        prev_frame.height = float(height_prev_m)

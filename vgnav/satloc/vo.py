@@ -61,6 +61,7 @@ import numpy as np
 
 from vgnav.estimation.measurements import WorldDisplacement
 from vgnav.satloc.nadir import (
+    repredict_previous,
     NADIR_BODY_R_CAM,
     WORLD_R_VNADIR,
     RejectReason,
@@ -330,10 +331,8 @@ class VisualOdometry:
         prev = self._prev
         if prev is not None and gray.shape != prev.gray.shape:
             prev = None
-        if prev is not None and world_R_cam_prev is not None and is_rotation(world_R_cam_prev, 1e-5):
-            prev.world_R_cam = np.asarray(world_R_cam_prev, np.float64)
-        if prev is not None and height_prev_m is not None and np.isfinite(height_prev_m) and height_prev_m > 0:
-            prev.height = float(height_prev_m)
+        if prev is not None:
+            repredict_previous(prev, world_R_cam_prev, height_prev_m)
         if prev is not None and not 0 < cur.t - prev.t <= self.cfg.max_dt_s:
             prev = None
             self._last_d = None
