@@ -399,3 +399,39 @@ def test_bad_input_is_reported():
         LandmarkFrontendConfig(gate_px=-1.0)
     with pytest.raises(VgnavError, match="Detector"):
         LandmarkFrontendConfig(detector="harris")
+
+
+def test_landmarks_that_merge_into_one_blob_are_not_matched():
+    # Two cones 1.5 px apart merge into one blob whose centre lies between them: matching
+    # either one to it would be a ~0.75 px bias the pose solver cannot see. They are
+    # unresolved (closer than min_separation blob diameters) and left out; the others match.
+    cam = CAM
+    T = _nadir([0.0, 0.0, 50.0])
+    g = 50.0 / cam.fx                               # metres per pixel on the ground
+    pts = np.array([[0, 0, 0], [1.5 * g, 0, 0], [40 * g, 5 * g, 0], [-35 * g, 20 * g, 0],
+                    [10 * g, -30 * g, 0.0]])
+    uv, z = _truth(cam, T, pts)
+    img = _flat_frame(cam)
+    for p in uv:
+        _disc(img, p, 1.5, 250)
+    names = [f"L{i}" for i in range(len(pts))]
+    size_m = 3.0 * g                                # 3 px blobs: the pair is 0.5 diameters apart
+    fm = LandmarkFrontend(LandmarkFrontendConfig(blob_size_m=size_m)).process(img, cam, T, names, pts)
+    assert sorted(fm.index.tolist()) == [2, 3, 4]
+    assert fm.n_visible == 5
+    np.testing.assert_allclose(fm.uv_detected, uv[fm.index], atol=0.2)
+    # The check off (the paper's matching): one of the pair takes the merged blob, off by ~0.75 px.
+    off = LandmarkFrontend(LandmarkFrontendConfig(blob_size_m=size_m, min_separation=0.0)).process(
+        img, cam, T, names, pts)
+    pair = [k for k, i in enumerate(off.index) if i in (0, 1)]
+    assert len(pair) == 1
+    assert np.linalg.norm(off.uv_detected[pair[0]] - uv[off.index[pair[0]]]) > 0.5
+    # Pure function: separation in diameters, at least the smallest DoG blob.
+    from vgnav.vision.landmark_matching import resolved_mask
+    f = cam.fx                                      # 3 px blobs at 50 m: size 3 * 50 / f m
+    m = resolved_mask(np.array([[0.0, 0.0], [4.4, 0.0], [20.0, 0.0]]), np.full(3, 50.0), f, 150.0 / f, 1.5, 2.0)
+    assert m.tolist() == [False, False, True]     # 4.4 px < 1.5 * 3 px
+    assert resolved_mask(np.array([[0.0, 0.0], [4.6, 0.0]]), np.full(2, 50.0), f, 150.0 / f, 1.5, 2.0).all()
+    # the smallest blob counts when the landmark is tiny; the check off resolves everything
+    assert not resolved_mask(np.array([[0.0, 0.0], [4.4, 0.0]]), np.full(2, 50.0), f, 1e-3, 1.5, 3.0).any()
+    assert resolved_mask(np.array([[0.0, 0.0], [0.1, 0.0]]), np.full(2, 50.0), f, 150.0 / f, 0.0, 2.0).all()

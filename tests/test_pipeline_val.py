@@ -1,5 +1,5 @@
-"""VAL pipeline: shift vote, camera rotation by a pixel shift, landmark subsets, poses from rendered frames,
-and the VAL EKF closed loop."""
+"""VAL pipeline: landmark subsets, poses from rendered frames (tracking, acquisition by verified
+shift hypotheses, unresolved far pads), and the VAL EKF closed loop."""
 
 from dataclasses import replace
 
@@ -15,32 +15,9 @@ from vgnav.geo import LocalFrame
 from vgnav.landmarks import landmarks_enu
 from vgnav.pipelines.bootstrap import bootstrap_prior
 from vgnav.pipelines.val import (FrameRecord, FrameStatus, LandmarkPoseSource, LandmarkSelection, ValPipelineConfig,
-                                 image_shift_vote, rotate_camera_by_shift, run_val_ekf_loop, select_landmarks)
+                                 run_val_ekf_loop, select_landmarks)
 from vgnav.sim import FixParams, Scenario, SimConfig, default_sensors, simulate
 from vgnav.sim.camera_sim import landing_camera
-from vgnav.vision.camera import PinholeCamera
-from vgnav.vision.render import project_world
-
-
-def test_shift_vote_finds_the_common_offset_among_clutter():
-    rng = np.random.default_rng(0)
-    P = rng.uniform(0, 600, (10, 2))
-    D = np.vstack([P + [20.0, -5.0] + rng.normal(0, 0.3, (10, 2)), rng.uniform(0, 600, (15, 2))])
-    shift, support = image_shift_vote(P, D, 60.0)
-    np.testing.assert_allclose(shift, [20.0, -5.0], atol=0.5)
-    assert support >= 9
-    assert image_shift_vote(P, rng.uniform(0, 600, (3, 2)), 5.0) is None  # no consensus
-    assert image_shift_vote(P, np.zeros((0, 2)), 60.0) is None
-
-
-def test_rotate_camera_moves_projections_by_the_shift():
-    cam = PinholeCamera.from_fov(640, 480, 60.0)
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("xyz", [0.2, -0.1, 0.3]).as_matrix()
-    p = (T[:3, :3] @ np.array([[0.5, 0.2, 40.0], [-1.0, 0.4, 60.0]]).T).T
-    uv0, _ = project_world(cam, T, p)
-    uv1, _ = project_world(cam, rotate_camera_by_shift(T, np.array([12.0, -7.0]), cam.fx, cam.fy), p)
-    np.testing.assert_allclose(uv1 - uv0, [[12.0, -7.0]] * 2, atol=0.3)
 
 
 def test_select_landmarks():
@@ -64,31 +41,59 @@ def _pose(gt, t):
 
 @pytest.fixture(scope="module")
 def landing():
-    cam = landing_camera(rate_hz=1.0, resolution=(1024, 540))
-    fl = simulate(SimConfig(scenario=Scenario.LANDING, seed=2, duration=140.0), sensors=default_sensors() + (cam,))
-    return fl, cam.frames(fl)
+    """flight and frames of one simulated approach, per camera width (made once each)."""
+    made = {}
+
+    def get(width):
+        if width not in made:
+            cam = landing_camera(rate_hz=1.0, resolution=(width, width * 540 // 1024))
+            fl = simulate(SimConfig(scenario=Scenario.LANDING, seed=2, duration=140.0),
+                          sensors=default_sensors() + (cam,))
+            made[width] = (fl, cam.frames(fl))
+        return made[width]
+    return get
 
 
-@pytest.mark.parametrize("t_frame, tol, off", [(60.0, 12.0, 0.005), (120.0, 1.0, 0.0)])
-def test_landmark_pose_from_a_rendered_frame(landing, t_frame, tol, off):
-    fl, frames = landing
+def _predicted(T, off):
+    """The true pose off by ``off`` of the range (along a fixed direction) and 20 * off deg of yaw."""
+    T_pred = T.copy()
+    T_pred[:3, 3] += off * np.linalg.norm(T[:3, 3]) * np.array([0.8, -0.5, 0.3])
+    T_pred[:3, :3] = Rotation.from_euler("z", 20 * off, degrees=True).as_matrix() @ T[:3, :3]
+    return T_pred
+
+
+# Far out (60 s, ~250 m) at the paper's 4096 px the prediction is off by 0.5 % of the range and
+# 0.1 deg of yaw; close in (120 s) the loop's predictions are cm-accurate (a metre there is
+# ~7 px at 1024 and reaches the paint).
+@pytest.mark.parametrize("t_frame, width, tol, off", [(60.0, 4096, 1.5, 0.005), (120.0, 1024, 1.0, 0.0)])
+def test_landmark_pose_from_a_rendered_frame(landing, t_frame, width, tol, off):
+    fl, frames = landing(width)
     gt = groundtruth_trajectory(fl)
     pts = landmarks_enu(fl.landmarks, LocalFrame.from_origin(fl.origin))
     src = LandmarkPoseSource(frames, fl.landmarks.names, pts, ValPipelineConfig(), fl.t0_ns)
     i = int(np.argmin(np.abs(src.frame_times - t_frame)))
     T = _pose(gt, src.frame_times[i])
-    # Far out the prediction is off by 0.5 % of the range (~4 px) and 0.1 deg of yaw; close in
-    # the loop's predictions are cm-accurate (a metre there is ~7 px and reaches the paint).
-    T_pred = T.copy()
-    T_pred[:3, 3] += off * np.linalg.norm(T[:3, 3]) * np.array([0.8, -0.5, 0.3])
-    T_pred[:3, :3] = Rotation.from_euler("z", 20 * off, degrees=True).as_matrix() @ T[:3, :3]
-    fix = src.solve(i, T_pred)
+    fix = src.solve(i, _predicted(T, off))
     rec: FrameRecord = src.records[-1]
     assert rec.status is FrameStatus.ACCEPTED and rec.n_matched >= 6, rec
     assert isinstance(fix, LandmarkPoseFix) and fix.robust
     err = np.linalg.norm(fix.world_T_body[:3, 3] - T[:3, 3])
     sd = np.sqrt(np.trace(fix.cov[3:, 3:]))
     assert err < tol and err < 4 * sd + 0.05, (err, sd)
+
+
+def test_far_pad_at_low_resolution_gives_no_pose_rather_than_a_wrong_one(landing):
+    # At 1024 px and ~250 m the cones along the TLOF sides and the lead-in line are under
+    # 1.5 blob diameters apart: they merge, are left unmatched, and too few remain.
+    fl, frames = landing(1024)
+    gt = groundtruth_trajectory(fl)
+    pts = landmarks_enu(fl.landmarks, LocalFrame.from_origin(fl.origin))
+    src = LandmarkPoseSource(frames, fl.landmarks.names, pts, ValPipelineConfig(), fl.t0_ns)
+    i = int(np.argmin(np.abs(src.frame_times - 60.0)))
+    assert src.solve(i, _pose(gt, src.frame_times[i])) is None
+    rec = src.records[-1]
+    assert rec.status in (FrameStatus.TOO_FEW, FrameStatus.REJECTED) and rec.n_predicted >= 10, rec
+    assert rec.n_matched < 8, rec
 
 
 class _TruthPoseSource:

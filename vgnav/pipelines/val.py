@@ -12,11 +12,19 @@ into a :class:`~vgnav.estimation.measurements.LandmarkPoseFix`. It is driven
 * by :func:`run_val_ekf_loop`, the paper's closed loop, where the 9-state EKF
   predicts the landmarks.
 
-Acquisition: while no pose has been accepted for ``reacquire_after_s`` (at the
-start, after an outage) the prediction may be off by tens of pixels (heading
-from a short GNSS course). The source then votes for the common image shift
-between predictions and detections in wide windows, rotates the predicted camera
-by it, and matches with the normal gate.
+Acquisition (hypothesise and verify): while no pose has been accepted for
+``reacquire_after_s`` (at the start, after an outage) the prediction may be off
+by tens of pixels (heading from a short GNSS course) — more than half the spacing
+of a row of equally spaced cones, where plain nearest-neighbour assignment slides
+every cone onto its neighbour and still gives a plausible, wrong pose. The source
+then detects in wide windows, takes the unshifted prediction and the few
+best-supported common image shifts
+(:func:`~vgnav.vision.landmark_matching.shift_hypotheses`) as hypotheses,
+matches and solves each, and keeps the pose that reprojects the most landmarks
+onto a detection within ``verify_px`` (then the smaller RMS); the landmarks are then
+detected again in the normal windows about that pose, matched and solved. While
+tracking, the accepted pose is re-solved from the landmarks its own reprojection
+matches within ``verify_px``.
 """
 
 from __future__ import annotations
@@ -37,12 +45,13 @@ from vgnav.estimation.val_ekf_model import x0_from_pose
 from vgnav.flight import ns_to_s
 from vgnav.trajectory import Trajectory, xyzw_to_wxyz
 from vgnav.vision.frames import FrameSource
-from vgnav.vision.landmarks_fe import LandmarkFrontend, LandmarkFrontendConfig
+from vgnav.vision.landmark_matching import shift_hypotheses, shift_tolerance
+from vgnav.vision.landmarks_fe import FrameMatches, LandmarkFrontend, LandmarkFrontendConfig
 from vgnav.vision.pose_solvers import (PoseRejection, PoseSolution, SolverConfig, body_pose_fix,
                                        solve_landmark_pose)
 
 __all__ = ["LandmarkSelection", "select_landmarks", "FrameRecord", "FrameStatus", "LandmarkFrontendInLoop", "LandmarkPoseSource", "ValEkfLoopResult",
-           "ValPipelineConfig", "image_shift_vote", "rotate_camera_by_shift", "run_val_ekf_loop"]
+           "ValPipelineConfig", "run_val_ekf_loop"]
 
 
 class LandmarkSelection(Enum):
@@ -87,9 +96,18 @@ class ValPipelineConfig:
             (0.6 px) is what the simulated cone blobs achieve (residuals 0.1-0.4 px).
         landmarks: which landmarks the pose is solved from.
         min_matches: fewest matches for a pose (the paper: 4).
-        reacquire_after_s: without an accepted pose for this long, vote for the
-            image shift first [s].
-        acquisition_radius_px: search radius of the shift vote [px at the frame's width].
+        reacquire_after_s: without an accepted pose for this long, (re)acquire:
+            search wide and verify shift hypotheses [s].
+        acquisition_radius_px: search radius while acquiring [px at 1024 px width,
+            scaled with the frame's width].
+        hypotheses: shift hypotheses tried while acquiring, besides the prediction.
+        verify_px: a solved pose supports a landmark whose reprojection lies this close
+            to a detection [actual px]; also the gate of the final re-match.
+        gate_chi2: innovation gate: a pose whose position differs from the predicted one
+            by more than this squared Mahalanobis distance (predicted plus measured
+            position covariance, 3 DoF) is rejected (``GATE``) — the estimator's own
+            uncertainty bounds how wrong a match can make it. 21.1 = chi-square(3) at
+            0.9999. None: no gate (also when the estimator gives no covariance).
         overlay_every: keep predicted/detected/matched pixels of every k-th frame
             for plots and Rerun (0: none).
     """
@@ -100,6 +118,9 @@ class ValPipelineConfig:
     min_matches: int = 4
     reacquire_after_s: float = 1.0
     acquisition_radius_px: float = 120.0
+    hypotheses: int = 4
+    verify_px: float = 3.0
+    gate_chi2: float | None = 21.1
     overlay_every: int = 0
 
 
@@ -126,62 +147,6 @@ class FrameRecord:
     time_detect_match: float = float("nan")
     time_solve: float = float("nan")
     overlay: tuple | None = None
-
-
-def image_shift_vote(pred_uv: np.ndarray, det_uv: np.ndarray, radius: float, bin_px: float = 6.0,
-                     min_support: int = 3) -> tuple[np.ndarray, int] | None:
-    """The common 2-D shift between predictions and detections, by voting.
-
-    Every (prediction, detection) pair within ``radius`` votes for its offset in a
-    2-D histogram of ``bin_px`` cells (each vote also counts in the neighbouring
-    cells); the winning cell's votes are averaged, one vote per prediction.
-
-    Returns:
-        (shift (2,) [px], support) or None when fewer than ``min_support``
-        predictions agree.
-    """
-    P = np.asarray(pred_uv, float).reshape(-1, 2)
-    D = np.asarray(det_uv, float).reshape(-1, 2)
-    if len(P) == 0 or len(D) == 0:
-        return None
-    off = D[None, :, :] - P[:, None, :]
-    ok = np.linalg.norm(off, axis=2) <= radius
-    pi, _ = np.nonzero(ok)
-    o = off[ok]
-    if len(o) == 0:
-        return None
-    cells = np.floor(o / bin_px).astype(int)
-    votes: dict[tuple[int, int], set] = {}
-    for (cx, cy), p in zip(cells, pi):
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                votes.setdefault((cx + dx, cy + dy), set()).add(int(p))
-    best = max(votes, key=lambda k: len(votes[k]))
-    support = len(votes[best])
-    if support < min_support:
-        return None
-    centre = (np.asarray(best) + 0.5) * bin_px
-    near = np.linalg.norm(o - centre, axis=1) <= 1.5 * bin_px
-    # one vote per prediction: the offset closest to the winning cell
-    shift = []
-    for p in np.unique(pi[near]):
-        cand = o[near & (pi == p)]
-        shift.append(cand[np.argmin(np.linalg.norm(cand - centre, axis=1))])
-    if len(shift) < min_support:
-        return None
-    return np.mean(shift, axis=0), support
-
-
-def rotate_camera_by_shift(world_T_cam: np.ndarray, shift_uv: np.ndarray, fx: float, fy: float) -> np.ndarray:
-    """Rotate the camera (about its centre) so that image points move by ``shift_uv`` near the centre."""
-    a = -np.arctan2(shift_uv[0], fx)   # about camera y: moves points along +u for negative a
-    b = np.arctan2(shift_uv[1], fy)    # about camera x
-    ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
-    Ry = np.array([[ca, 0, sa], [0, 1, 0], [-sa, 0, ca]])
-    Rx = np.array([[1, 0, 0], [0, cb, -sb], [0, sb, cb]])
-    T = np.array(world_T_cam, float)
-    T[:3, :3] = T[:3, :3] @ Ry @ Rx
-    return T
 
 
 class LandmarkPoseSource:
@@ -214,75 +179,167 @@ class LandmarkPoseSource:
     def _record(self, rec: FrameRecord) -> None:
         self.records.append(rec)
 
-    def _attempt(self, gray: np.ndarray, wTc: np.ndarray):
-        """Match and solve from one predicted camera pose: (FrameMatches, solution or status, solve time)."""
-        fm = self.frontend.process(gray, self.camera, wTc, self.names, self.points)
-        if fm.n_visible < self.cfg.min_matches:
-            return fm, FrameStatus.NOT_IN_VIEW, float("nan")
-        if fm.n_matched < self.cfg.min_matches:
-            return fm, FrameStatus.TOO_FEW, float("nan")
+    def _solve(self, fm: FrameMatches, wTc: np.ndarray):
+        """Pose from one set of matches: (PoseSolution or PoseRejection, solve time [s])."""
         down_cam = wTc[:3, :3].T @ np.array([0.0, 0.0, -1.0])
         t1 = time.perf_counter()
         sol = solve_landmark_pose(fm.points_enu, fm.uv_detected, self.camera.K, self.camera.dist_coeffs,
                                   self.cfg.solver, down_cam=down_cam)
-        return fm, sol, time.perf_counter() - t1
+        return sol, time.perf_counter() - t1
 
-    def solve(self, i: int, world_T_body_pred: np.ndarray | None) -> LandmarkPoseFix | None:
+    def _verified(self, fm0: FrameMatches, sol: PoseSolution) -> FrameMatches:
+        """The landmarks the solved pose reprojects onto a detection within ``verify_px``."""
+        T = sol.world_T_cam
+        p_cam = (self.points[fm0.visible] - T[:3, 3]) @ T[:3, :3]
+        uv = self.camera.project(p_cam)
+        uv = np.where(np.isfinite(uv), uv, -1e9)
+        return self.frontend.rematch(fm0, self.camera, self.names, self.points, uv, self.cfg.verify_px)
+
+    def _hypotheses(self, fm0: FrameMatches) -> list[np.ndarray]:
+        """Zero shift, then the best-supported common image shifts of the resolved predictions."""
+        res = self.frontend.resolved(fm0.uv_visible, fm0.depth_visible, self.camera)
+        P = fm0.uv_visible[res]
+        cap = self.cfg.frontend.shift_tolerance_px * self.cfg.frontend.pixel_scale(self.camera.width)
+        tol = shift_tolerance(P, cap)
+        shifts = [np.zeros(2)]
+        for sh, _ in shift_hypotheses(P, fm0.detections, self._acq_radius, tol, self.cfg.hypotheses):
+            if min(np.linalg.norm(sh - o) for o in shifts) > tol:
+                shifts.append(sh)
+        return shifts
+
+    def solve(self, i: int, world_T_body_pred: np.ndarray | None,
+              cov_p_pred: np.ndarray | None = None) -> LandmarkPoseFix | None:
         """The landmark pose of frame i from the predicted body pose (None: no measurement).
 
-        The prediction is tried first; only if that gives no pose while the source is
-        (re)acquiring is the voted image shift applied and the frame tried again.
+        ``cov_p_pred`` (3, 3) is the prediction's world position covariance [m^2]; with it
+        (and ``gate_chi2``) the pose is gated against the prediction.
+
+        Tracking (a pose accepted within ``reacquire_after_s``): match about the
+        prediction and solve. Acquiring: wide windows and shift hypotheses, each
+        matched, solved and verified (see the module docstring). Either way the
+        accepted pose is re-solved from the matches its own reprojection verifies.
         """
         t = float(self.frame_times[i])
         if world_T_body_pred is None:
             self._record(FrameRecord(t=t, status=FrameStatus.NO_PRIOR))
             return None
         cfg = self.cfg
-        wTc = np.asarray(world_T_body_pred, float) @ self.body_T_cam
+        wTb = np.asarray(world_T_body_pred, float)
+        wTc = wTb @ self.body_T_cam
         gray = self.frames.gray(i)
         t_start = time.perf_counter()
-        fm, sol, t_solve = self._attempt(gray, wTc)
-        shift = None
-        if not isinstance(sol, PoseSolution) and t - self._last_ok > cfg.reacquire_after_s:
-            wide = self._wide.process(gray, self.camera, wTc, self.names, self.points)
-            vote = image_shift_vote(wide.uv_visible, wide.detections, self._acq_radius)
-            if vote is not None:
-                shift = vote[0]
-                fm2, sol2, ts2 = self._attempt(gray, rotate_camera_by_shift(wTc, shift, self.camera.fx,
-                                                                            self.camera.fy))
-                if isinstance(sol2, PoseSolution) or not isinstance(sol, PoseRejection):
-                    fm, sol, t_solve = fm2, sol2, ts2
-                else:
-                    shift = None
-        t_dm = time.perf_counter() - t_start - (t_solve if np.isfinite(t_solve) else 0.0)
+        acquiring = t - self._last_ok > cfg.reacquire_after_s
+        fm0 = (self._wide if acquiring else self.frontend).process(gray, self.camera, wTc, self.names, self.points)
+        gated = _Gate(self, wTb, cov_p_pred, t)
+        status, fm, shift, t_solve = self._best_pose(gray, fm0, wTc, acquiring, gated)
+        t_dm = time.perf_counter() - t_start - t_solve
         overlay = None
         if cfg.overlay_every and len(self.records) % cfg.overlay_every == 0:
             overlay = (fm.uv_visible, fm.detections, fm.uv_predicted, fm.uv_detected)
         base = dict(t=t, n_predicted=fm.n_visible, n_detections=fm.n_detections, n_matched=fm.n_matched,
-                    time_detect_match=t_dm, time_solve=t_solve,
+                    time_detect_match=t_dm, time_solve=t_solve if t_solve > 0 else float("nan"),
                     shift_px=None if shift is None else (float(shift[0]), float(shift[1])), overlay=overlay)
-        if isinstance(sol, FrameStatus):
-            self._record(FrameRecord(status=sol, **base))
+        if isinstance(status, FrameStatus):
+            self._record(FrameRecord(status=status, **base))
             return None
-        if isinstance(sol, PoseRejection):
-            self._record(FrameRecord(status=FrameStatus.REJECTED, reason=f"{sol.reason.name}: {sol.detail}", **base))
+        if isinstance(status, PoseRejection):
+            self._record(FrameRecord(status=FrameStatus.REJECTED, reason=f"{status.reason.name}: {status.detail}",
+                                     **base))
+            return None
+        if isinstance(status, str):
+            self._record(FrameRecord(status=FrameStatus.REJECTED, reason=status, **base))
             return None
         self._last_ok = t
         self._record(FrameRecord(status=FrameStatus.ACCEPTED, **base))
-        return replace(body_pose_fix(sol, self.body_T_cam, t), robust=True)
+        return status
+
+    def _best_pose(self, gray, fm0: FrameMatches, wTc: np.ndarray, acquiring: bool, gated: _Gate):
+        """Hypotheses -> matches -> pose -> gate -> support; the winner re-matched and re-solved.
+
+        Returns (LandmarkPoseFix, or the FrameStatus / PoseRejection / gate reason (str) of
+        the failure; the matches to report; the winning shift or None; solve time [s]).
+        """
+        cfg = self.cfg
+        if fm0.n_visible < cfg.min_matches:
+            return FrameStatus.NOT_IN_VIEW, fm0, None, 0.0
+        gate = cfg.frontend.gate_for(self.camera.width)
+        status: FrameStatus | PoseRejection | str = FrameStatus.TOO_FEW
+        best = None                                   # (score, verified matches, solution, matches, shift)
+        fm_shown, t_solve = None, 0.0
+        for sh in self._hypotheses(fm0) if acquiring else [np.zeros(2)]:
+            fm = fm0 if not acquiring else self.frontend.rematch(fm0, self.camera, self.names, self.points,
+                                                               fm0.uv_visible + sh, gate)
+            fm_shown = fm if fm_shown is None else fm_shown
+            if fm.n_matched < cfg.min_matches:
+                continue
+            sol, dt = self._solve(fm, wTc)
+            t_solve += dt
+            why = sol if not isinstance(sol, PoseSolution) else gated.reason(sol)
+            if why is not None:
+                status = why
+                continue
+            fm_v = self._verified(fm0, sol)
+            score = (fm_v.n_matched, -sol.rms_px)
+            if best is None or score > best[0]:
+                best = (score, fm_v, sol, fm, sh)
+        if best is None:
+            return status, fm_shown if fm_shown is not None else fm0, None, t_solve
+        _, fm_v, sol, fm, sh = best
+        if acquiring:
+            # The wide windows' detections are thresholded against wider surroundings;
+            # detect again in the tracking windows about the verified pose.
+            fm_v = self.frontend.process(gray, self.camera, sol.world_T_cam, self.names, self.points)
+        used = set(fm.index[sol.inliers].tolist())
+        if fm_v.n_matched >= cfg.min_matches and (acquiring or set(fm_v.index.tolist()) != used):
+            sol2, dt = self._solve(fm_v, wTc)
+            t_solve += dt
+            if isinstance(sol2, PoseSolution) and gated.reason(sol2) is None:
+                sol, fm = sol2, fm_v
+        return gated.fix(sol), fm, (sh if sh.any() else None), t_solve
+
+class _Gate:
+    """The innovation gate of one frame: pose solutions -> body fixes, checked against the prediction."""
+
+    def __init__(self, source: LandmarkPoseSource, world_T_body_pred: np.ndarray, cov_p_pred, t: float) -> None:
+        self.source, self.pred, self.t = source, world_T_body_pred, t
+        P = None if cov_p_pred is None else np.asarray(cov_p_pred, float)
+        ok = P is not None and P.shape == (3, 3) and np.isfinite(P).all() and source.cfg.gate_chi2 is not None
+        self.P = P if ok else None
+
+    def fix(self, sol: PoseSolution) -> LandmarkPoseFix:
+        return replace(body_pose_fix(sol, self.source.body_T_cam, self.t), robust=True)
+
+    def reason(self, sol: PoseSolution) -> str | None:
+        """None when the pose passes (or there is no gate), else why it does not."""
+        if self.P is None:
+            return None
+        fix = self.fix(sol)
+        R = fix.world_T_body[:3, :3]
+        S = self.P + R @ fix.cov[3:, 3:] @ R.T
+        dp = fix.world_T_body[:3, 3] - self.pred[:3, 3]
+        try:
+            d2 = float(dp @ np.linalg.solve(S, dp))
+        except np.linalg.LinAlgError:
+            return None
+        lim = self.source.cfg.gate_chi2
+        if d2 <= lim:
+            return None
+        return f"GATE: position {d2:.1f} > {lim:g} (squared Mahalanobis distance from the prediction)"
 
 
 class LandmarkFrontendInLoop:
     """:class:`~vgnav.estimation.frontend.FrameFrontend` adapter: the factor graph predicts, the source solves."""
 
-    wants_covariance = False
-
     def __init__(self, source: LandmarkPoseSource) -> None:
         self.source = source
         self.frame_times = source.frame_times
+        self.wants_covariance = source.cfg.gate_chi2 is not None
 
     def process(self, i: int, prediction: NavPrediction | None) -> list[LandmarkPoseFix]:
-        fix = self.source.solve(i, None if prediction is None else prediction.world_T_body)
+        if prediction is None:
+            fix = self.source.solve(i, None)
+        else:
+            fix = self.source.solve(i, prediction.world_T_body, prediction.cov_p)
         return [] if fix is None else [fix]
 
 

@@ -39,7 +39,8 @@ _DOG_K = 1.6                      # outer/inner sigma of the difference of Gauss
 # DoG value at the centre of a disc of radius sqrt(2) sigma, per grey level of contrast:
 # G_s * disc at the centre = c (1 - exp(-r^2 / 2 s^2)).
 _DOG_GAIN = math.exp(-1.0 / _DOG_K ** 2) - math.exp(-1.0)
-_DISC_ROUNDNESS = 0.15           # largest 45-degree non-circularity of a round blob (discs ~0.02)
+_DISC_ROUNDNESS = 0.25           # largest 45-degree non-circularity of a round blob (discs ~0.02-0.05; a cone
+                                 # on a painted line through its centre ~0.17-0.23; dash interiors more)
 _RIM_MIN_SIGMA = 2.0             # round blobs this large (sigma [px]) have Harris points on their rim
 _EDGE_RATIO = 10.0                # SIFT's principal-curvature ratio limit for blob extrema
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.005)

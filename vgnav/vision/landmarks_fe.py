@@ -70,15 +70,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from vgnav.errors import VgnavError
 from vgnav.vision.camera import PinholeCamera
 from vgnav.vision.landmark_detectors import Detector, WindowDetector
+from vgnav.vision.landmark_matching import consensus_shift, match_gated, resolved_mask
 from vgnav.vision.render import project_world
 
 __all__ = ["Detector", "LandmarkFrontendConfig", "FrontendTimings", "FrameMatches",
-           "LandmarkFrontend", "match_gated", "consensus_shift", "REFERENCE_WIDTH_PX"]
+           "LandmarkFrontend", "match_gated", "resolved_mask", "consensus_shift", "REFERENCE_WIDTH_PX"]
 
 REFERENCE_WIDTH_PX = 1024
 
@@ -126,6 +126,14 @@ class LandmarkFrontendConfig:
             the paper's matching.
         shift_tolerance_px: gate about the shifted predictions, at ``reference_width`` [px].
         shift_min_support: landmarks that must agree on a shift before it is used.
+        min_separation: a landmark predicted closer than this many blob diameters to
+            another visible landmark is *unresolved* and not matched: at long range
+            neighbouring cones merge into one blob or a bar whose ends are offset by a
+            pixel or more, and the detections there belong to no single landmark
+            (measured on the AFRC approach at 1024 px: 1.5-10 px residuals and 10 m
+            pose errors). The blob diameter is the larger of ``blob_size_m`` at the
+            predicted depth and the smallest DoG blob (``2 sqrt(2) min_blob_sigma_px``).
+            0 disables the check.
     """
 
     detector: Detector = Detector.HARRIS
@@ -155,6 +163,7 @@ class LandmarkFrontendConfig:
     shift_consensus: bool = False
     shift_tolerance_px: float = 3.0
     shift_min_support: int = 3
+    min_separation: float = 1.4
 
     def __post_init__(self) -> None:
         if not isinstance(self.detector, Detector):
@@ -180,6 +189,8 @@ class LandmarkFrontendConfig:
             raise VgnavError(f"landmark front-end: quality must be in [0, 1), got {self.quality}")
         if self.max_blob_sigma_px < self.min_blob_sigma_px:
             raise VgnavError("landmark front-end: max_blob_sigma_px must be >= min_blob_sigma_px")
+        if not (math.isfinite(self.min_separation) and self.min_separation >= 0):
+            raise VgnavError(f"landmark front-end: min_separation must be >= 0, got {self.min_separation}")
         if not math.isfinite(self.cull_margin_px) or not math.isfinite(self.night_threshold):
             raise VgnavError("landmark front-end: cull_margin_px and night_threshold must be finite")
 
@@ -266,72 +277,6 @@ class FrameMatches:
         return np.linalg.norm(self.uv_detected - self.uv_predicted, axis=1)
 
 
-def match_gated(pred_uv: np.ndarray, det_uv: np.ndarray, gate_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """Optimal one-to-one assignment of predictions to detections within a radial gate.
-
-    Pairs farther apart than ``gate_px`` are excluded; among the rest the assignment
-    has the most pairs and, among those, the smallest summed pixel distance.
-
-    Args:
-        pred_uv: (N, 2) predicted pixels. det_uv: (M, 2) detected pixels.
-        gate_px: radial gate Δp_r [px].
-
-    Returns:
-        (rows into pred_uv, rows into det_uv) of the matched pairs, sorted by prediction.
-    """
-    P = np.asarray(pred_uv, float).reshape(-1, 2)
-    D = np.asarray(det_uv, float).reshape(-1, 2)
-    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64))
-    if P.shape[0] == 0 or D.shape[0] == 0:
-        return empty
-    dist = np.linalg.norm(P[:, None, :] - D[None, :, :], axis=2)
-    ok = dist <= gate_px
-    rows, cols = np.flatnonzero(ok.any(axis=1)), np.flatnonzero(ok.any(axis=0))
-    if rows.size == 0:
-        return empty
-    sub, sub_ok = dist[np.ix_(rows, cols)], ok[np.ix_(rows, cols)]
-    # One excluded pair costs more than any full set of admissible ones: cardinality first.
-    big = (min(sub.shape) + 1) * (gate_px + 1.0)
-    r, c = linear_sum_assignment(np.where(sub_ok, sub, big))
-    keep = sub_ok[r, c]
-    return rows[r[keep]].astype(np.int64), cols[c[keep]].astype(np.int64)
-
-
-def consensus_shift(pred_uv: np.ndarray, det_uv: np.ndarray, gate_px: float,
-                    tol_px: float) -> tuple[np.ndarray, int]:
-    """Image shift most predictions agree on: (shift (2,) [px], number of landmarks supporting it).
-
-    Every prediction-detection pair within ``gate_px`` proposes its displacement; a
-    proposal is supported by each prediction that has a detection within ``tol_px``
-    of itself shifted by it. The best-supported proposal (ties: smallest summed
-    residual) is refined to the mean displacement of its supporting pairs.
-    """
-    P = np.asarray(pred_uv, float).reshape(-1, 2)
-    D = np.asarray(det_uv, float).reshape(-1, 2)
-    if P.shape[0] == 0 or D.shape[0] == 0:
-        return np.zeros(2), 0
-    disp = D[None, :, :] - P[:, None, :]                       # (N, M, 2)
-    ok = np.linalg.norm(disp, axis=2) <= gate_px
-    props = disp[ok]                                           # (H, 2)
-    if props.shape[0] == 0:
-        return np.zeros(2), 0
-    # Residual of every landmark's best detection under every proposal: (H, N).
-    res = np.full((props.shape[0], P.shape[0]), np.inf)
-    for i in range(P.shape[0]):
-        cand = disp[i][ok[i]]
-        if cand.shape[0]:
-            res[:, i] = np.min(np.linalg.norm(cand[None, :, :] - props[:, None, :], axis=2), axis=1)
-    sup = res <= tol_px
-    n = sup.sum(axis=1)
-    cost = np.where(sup, res, 0.0).sum(axis=1)
-    best = int(np.lexsort((cost, -n))[0])
-    keep = sup[best]
-    # Refine: mean displacement of each supporting landmark's nearest pair.
-    chosen = [disp[i][ok[i]][np.argmin(np.linalg.norm(disp[i][ok[i]] - props[best], axis=1))]
-              for i in np.flatnonzero(keep)]
-    return np.mean(chosen, axis=0), int(n[best])
-
-
 class LandmarkFrontend:
     """Predict, detect in windows and match known landmarks, one frame at a time."""
 
@@ -386,25 +331,69 @@ class LandmarkFrontend:
         t2 = time.perf_counter()
 
         shift = np.zeros(2)
+        res = np.flatnonzero(self.resolved(uv_vis, depth, camera))
         if cfg.shift_consensus:
-            shift, support = consensus_shift(uv_vis, det, gate, cfg.shift_tolerance_px * s)
+            shift, support = consensus_shift(uv_vis[res], det, gate, cfg.shift_tolerance_px * s)
             if support < cfg.shift_min_support:
                 shift = np.zeros(2)
+        i_p, i_d = self._assign(uv_vis, res, det, gate, shift, cfg.shift_tolerance_px * s)
+        t3 = time.perf_counter()
+        return self._result(names, pts, vis, uv_vis, depth, det, i_p, i_d, windows, gate, shift,
+                            FrontendTimings(t1 - t0, t2 - t1, t3 - t2))
+
+    def rematch(self, fm: FrameMatches, camera: PinholeCamera, names: Sequence[str], points_enu: np.ndarray,
+                uv_predicted: np.ndarray, gate_px: float) -> FrameMatches:
+        """Assign the detections of ``fm`` again, to new predictions of its visible landmarks.
+
+        No detection is redone: this is the cheap step of hypothesise-and-verify
+        matching (predictions shifted by a hypothesis, or reprojected from a solved
+        pose, with their own gate).
+
+        Args:
+            fm: a result of :meth:`process` on the same frame and landmark table.
+            camera: its camera. names, points_enu: the landmark table given to :meth:`process`.
+            uv_predicted: (V, 2) new predicted pixels of ``fm.visible`` [px].
+            gate_px: radial gate about them [actual px].
+        """
+        t0 = time.perf_counter()
+        uv = np.asarray(uv_predicted, float).reshape(-1, 2)
+        if uv.shape[0] != fm.n_visible:
+            raise VgnavError(f"landmark front-end: rematch needs {fm.n_visible} predictions, got {uv.shape[0]}")
+        pts = np.asarray(points_enu, float)
+        names = tuple(str(n) for n in names)
+        res = np.flatnonzero(self.resolved(uv, fm.depth_visible, camera))
+        i_p, i_d = self._assign(uv, res, fm.detections, gate_px, np.zeros(2), gate_px)
+        t = FrontendTimings(0.0, 0.0, time.perf_counter() - t0)
+        return self._result(names, pts, fm.visible, uv, fm.depth_visible, fm.detections, i_p, i_d, fm.windows,
+                            gate_px, np.zeros(2), t)
+
+    def resolved(self, uv: np.ndarray, depth: np.ndarray, camera: PinholeCamera) -> np.ndarray:
+        """(V,) True for predictions detectable on their own (see ``min_separation``)."""
+        cfg = self.cfg
+        return resolved_mask(uv, depth, math.sqrt(camera.fx * camera.fy), cfg.blob_size_m, cfg.min_separation,
+                             2.0 * math.sqrt(2.0) * cfg.min_blob_sigma_px)
+
+    @staticmethod
+    def _assign(uv_vis, res, det, gate, shift, tol):
+        """Gated assignment of the resolved predictions ``uv_vis[res]`` (+ shift): rows into uv_vis, det."""
+        uv_res = uv_vis[res]
         if shift.any():
-            i_p, i_d = match_gated(uv_vis + shift, det, cfg.shift_tolerance_px * s)
-            inside = np.linalg.norm(det[i_d] - uv_vis[i_p], axis=1) <= gate
+            i_p, i_d = match_gated(uv_res + shift, det, tol)
+            inside = np.linalg.norm(det[i_d] - uv_res[i_p], axis=1) <= gate
             i_p, i_d = i_p[inside], i_d[inside]
         else:
-            i_p, i_d = match_gated(uv_vis, det, gate)
-        idx = vis[i_p]
-        t3 = time.perf_counter()
+            i_p, i_d = match_gated(uv_res, det, gate)
+        return res[i_p], i_d
 
+    @staticmethod
+    def _result(names, pts, vis, uv_vis, depth, det, i_p, i_d, windows, gate, shift, timings) -> FrameMatches:
+        idx = vis[i_p]
         return FrameMatches(
             index=_ro(idx), names=tuple(names[i] for i in idx), points_enu=_ro(pts[idx]),
             uv_predicted=_ro(uv_vis[i_p]), uv_detected=_ro(det[i_d]), visible=_ro(vis),
             uv_visible=_ro(uv_vis), depth_visible=_ro(depth), detections=_ro(det),
             windows=_ro(np.asarray(windows, np.int64).reshape(-1, 4)), gate_px=gate, image_shift_px=_ro(shift),
-            timings=FrontendTimings(t1 - t0, t2 - t1, t3 - t2))
+            timings=timings)
 
     # -- windows --------------------------------------------------------------------
     def _windows(self, uv: np.ndarray, camera: PinholeCamera, s: float) -> tuple[list, list]:
