@@ -141,16 +141,19 @@ def test_acceptance_default_survey_seed1(tmp_path):
     """The default 180 s flight (640x480 @ 10 Hz), full pipeline, both estimators (the ablation rows
     are covered by the tiny test; the full ablation runs with ``vgnav satloc-survey``).
 
-    Measured (fixed-lag, horizontal, t >= 20 s), seeds 1 / 2 / 3: vgnav final MLE 5.65 / 3.02 / 3.12 m,
-    online 7.02 / 3.91 / 3.32 m, success 100 % each; SatLoc KF 241 / 213 / 77 m; vgnav without Layer 1
-    93 / 53 / 21 m (online). The bounds below leave ~40 % margin over seed 1, the worst of the three.
+    Measured (fixed-lag, horizontal, t >= 20 s), seeds 1 / 2 / 3, with Layer 1's heading fed to the
+    estimator (``layer1_heading``): vgnav final MLE 3.26 / 2.52 / 3.23 m, online 3.91 / 2.84 / 3.37 m,
+    success 100 % each (online and final); SatLoc KF 241 / 213 / 77 m. Without the heading measurement
+    seed 1 gave 5.65 m final, 7.02 m online. The final-MLE bound is the issue's target (5 m; ~50 %
+    margin over seed 1, the worst of the three).
     """
     cfg = SatlocSurveyConfig(seeds=(1,), configs=(Ablation.FULL,), rerun=False, plots=False)
     rep = run_satloc_survey(cfg, tmp_path)
     rows = rep.metrics["seeds"]["1"]["rows"]
     v, kf = rows["full"]["vgnav"], rows["full"]["satloc-kf"]
-    assert v["final"]["mle"] <= 8.0
-    assert v["online"]["mle"] <= 10.0
+    assert v["final"]["mle"] <= 5.0
+    assert v["final"]["success"] == 1.0
+    assert v["online"]["mle"] <= 6.0
     assert v["online"]["success"] >= 0.95
     assert v["online"]["mle"] <= 0.5 * kf["online"]["mle"]
     assert v["layers"]["absolute"]["accepted"] >= 50

@@ -257,6 +257,25 @@ def test_to_position_fix(scene) -> None:
     assert pf.cov[2, 2] == 25.0 and pf.arrival == 4.485 and pf.t == 4.0
 
 
+@pytest.mark.parametrize("err_deg", [-4.0, 2.5])
+def test_rotation_measures_the_heading_error(scene, err_deg: float) -> None:
+    """Ortho-normalised with a heading err_deg too far counter-clockwise, the homography's
+    rotation is +err_deg (the camera's true heading = assumed - rotation_deg), within its sigma."""
+    view_tex, _, loc = scene
+    cam, alt, yaw = (25.0, -35.0), 190.0, math.radians(-120)
+    img = _render(view_tex, _world_R_cam(yaw, math.radians(1.0), 0.0), cam, alt)
+    R_assumed = _world_R_cam(yaw + math.radians(err_deg), math.radians(1.0), 0.0)
+    res = loc.localize(img, K, None, R_assumed, alt, np.array(cam) + [8.0, 6.0], np.eye(2) * 400.0, 0.0)
+    assert res.fix is not None, res.detail
+    fix = res.fix
+    assert abs(fix.rotation_deg - err_deg) < 0.5
+    assert 0.0 < fix.rotation_sigma_deg < 2.0
+    assert abs(fix.rotation_deg - err_deg) < 3 * fix.rotation_sigma_deg
+    # the confidence scales the heading sigma like the position sigma
+    cfg = loc.config
+    assert fix.rotation_sigma_deg * fix.confidence >= cfg.rotation_sigma_floor_deg - 1e-9
+
+
 # ------------------------------------------------------------------- retrieval
 
 def test_window_descriptor_equals_direct_computation(scene) -> None:

@@ -27,7 +27,7 @@ from enum import Enum
 import numpy as np
 
 from vgnav.estimation.frontend import NavPrediction
-from vgnav.estimation.measurements import RelativePose, WorldDisplacement
+from vgnav.estimation.measurements import LandmarkPoseFix, RelativePose, WorldDisplacement
 from vgnav.flight import ns_to_s
 from vgnav.maps.pyramid import MapPyramid
 from vgnav.satloc.absolute import AbsoluteConfig, AbsoluteLocalizer
@@ -38,7 +38,7 @@ from vgnav.satloc.vo import VisualOdometry, VoConfig
 from vgnav.vision.frames import FrameSource
 
 __all__ = ["LayerId", "LayerRecord", "SatlocFrontendInLoop", "SatlocPipelineConfig", "SatlocSource",
-           "run_satloc_kf_on_records"]
+           "heading_fix", "run_satloc_kf_on_records"]
 
 
 class LayerId(Enum):
@@ -73,6 +73,12 @@ class SatlocPipelineConfig:
         odometry_rot_sigma: rotation sigma of those relative poses [rad] (loose: the
             rotation comes from the IMU, not from the images).
         odometry_up_sigma: sigma of their vertical component [m] (from the prediction).
+        layer1_heading: also give the estimator Layer 1's heading: the homography's
+            rotation is the heading error of the predicted attitude the view was
+            ortho-normalised with, so each fix comes with an absolute yaw measurement
+            (a pose prior informative in world yaw only, :func:`heading_fix`). Without it
+            the heading is observable only through the drift between position fixes.
+        static_sigma_heading_deg: fixed heading sigma of the static-fusion ablation [deg].
     """
 
     vo: VoConfig = field(default_factory=VoConfig)
@@ -94,6 +100,8 @@ class SatlocPipelineConfig:
     body_frame_odometry: bool = True
     odometry_rot_sigma: float = 0.5
     odometry_up_sigma: float = 5.0
+    layer1_heading: bool = True
+    static_sigma_heading_deg: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -274,8 +282,48 @@ class SatlocSource:
             m = replace(m, cov=c)
         self.records.append(LayerRecord(t, LayerId.ABSOLUTE, True, confidence=fx.confidence, value=fx.p_en,
                                         cov=m.cov[:2, :2], arrival=arrival, cost_s=dt,
-                                        extra={"inliers": fx.n_inliers, "rank": fx.candidate_rank}))
-        return [m]
+                                        extra={"inliers": fx.n_inliers, "rank": fx.candidate_rank,
+                                               "rotation_deg": fx.rotation_deg,
+                                               "rotation_sigma_deg": fx.rotation_sigma_deg}))
+        out: list = [m]
+        if cfg.layer1_heading and np.isfinite(fx.rotation_sigma_deg):
+            sig = fx.rotation_sigma_deg if cfg.adaptive else cfg.static_sigma_heading_deg
+            out.append(heading_fix(t, np.asarray(pred.world_T_body, float), fx.rotation_deg, sig,
+                                   arrival=arrival, robust=cfg.robust_fixes))
+        return out
+
+
+def heading_fix(t: float, world_T_body_pred: np.ndarray, heading_error_deg: float, sigma_deg: float, *,
+                arrival: float | None = None, robust: bool = True, free_rot_sigma: float = 1.0,
+                free_trans_sigma: float = 1.0e3) -> LandmarkPoseFix:
+    """An absolute-yaw measurement as a pose prior informative in world yaw only.
+
+    The estimator has no yaw-only measurement type; a
+    :class:`~vgnav.estimation.measurements.LandmarkPoseFix` carries it: the predicted body
+    pose with its heading corrected, ``world_R_body = Rz(-heading_error) world_R_body_pred``,
+    whose covariance (GTSAM Pose3 tangent order [rot, trans], body frame) is ``sigma`` about
+    the world up axis and uninformative (``free_rot_sigma`` [rad], ``free_trans_sigma`` [m])
+    about the other two axes and in translation.
+
+    Args:
+        t: capture time [s].
+        world_T_body_pred: (4, 4) the predicted body pose the measurement was made with.
+        heading_error_deg: predicted minus true heading (counter-clockwise about world up) [deg]
+            (:attr:`~vgnav.satloc.absolute.AbsoluteFix.rotation_deg`).
+        sigma_deg: its standard deviation [deg].
+        arrival: availability time [s]. robust: Huber kernel.
+    """
+    a = -np.radians(float(heading_error_deg))
+    rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    T = np.array(world_T_body_pred, float, copy=True)
+    T[:3, :3] = rz @ T[:3, :3]
+    Rb = T[:3, :3]
+    # world-frame rotation perturbation w -> body-frame tangent R^T w (Pose3 retracts on the right)
+    cov_rot = Rb.T @ np.diag([free_rot_sigma ** 2, free_rot_sigma ** 2, np.radians(sigma_deg) ** 2]) @ Rb
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = 0.5 * (cov_rot + cov_rot.T)
+    cov[3:, 3:] = np.eye(3) * free_trans_sigma ** 2
+    return LandmarkPoseFix(t=float(t), world_T_body=T, cov=cov, arrival=arrival, robust=robust)
 
 
 class SatlocFrontendInLoop:

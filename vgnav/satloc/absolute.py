@@ -22,6 +22,9 @@ Pipeline of :meth:`AbsoluteLocalizer.localize` (frames: world ENU, camera OpenCV
    normalised), its rotation 0 (north-up) and its anisotropy small; else GEOMETRY.
    Too few matches/inliers everywhere -> NO_MATCH.
 5. **Fix**: ``H(0, 0)`` is ``g_c`` on the map; camera ``(E, N) = map_to_en(H(0,0)) - g_c``.
+   The local rotation of ``H`` at the view centre is the heading error of ``world_R_cam``
+   (``AbsoluteFix.rotation_deg``: true heading = assumed - rotation), with the sigma
+   ``rotation_sigma_deg`` below; the pipeline turns it into a yaw measurement.
 
 Confidences (SatLoc-Fusion Sec. 2.2.2; the paper's formulas are lost in our copy of the
 text, these are faithful readings of its words):
@@ -40,7 +43,13 @@ Its standard deviation per horizontal axis is
     sigma = sqrt(sigma_floor^2 + (k_fit * rms_px * gsd)^2 / n_inliers + (h * sigma_att)^2) / C
 
 (``rms_px``: inlier residual [px]; ``gsd``: level GSD [m/px]; ``h * sigma_att``: the
-ground offset ``g_c`` error from an attitude error), and ``cov = sigma^2 I``.
+ground offset ``g_c`` error from an attitude error), and ``cov = sigma^2 I``. The heading's
+
+    sigma_rot = sqrt(rot_floor^2 + (k_fit * rms_px / sqrt(2) / sqrt(sum |q_i - mean q|^2))^2) / C
+
+(``q_i``: inlier view positions [level px]: a rotation about their centroid).
+
+The types (config, fix, result, reasons) live in :mod:`vgnav.satloc.absolute_types`.
 
 Never raises on bad data: a NaN/invalid input or a too oblique view gives INVALID_INPUT;
 every step is bounded (search windows, keypoints, MAGSAC iterations).
@@ -51,190 +60,20 @@ in as another ``LocalMatcher``.
 
 from __future__ import annotations
 
-import enum
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from vgnav.estimation.measurements import PositionFix
 from vgnav.maps.pyramid import MapLevel, MapPyramid
+from vgnav.satloc.absolute_types import AbsoluteConfig, AbsoluteFix, AbsoluteFixResult, FixReason
 from vgnav.satloc.matching import LocalFeatures, LocalMatcher, MatcherKind, SiftMatcher
-from vgnav.satloc.retrieval import (Candidate, DescriptorKind, Footprint, GlobalDescriptor,
-                                    RetrievalConfig, make_descriptor, retrieve)
+from vgnav.satloc.retrieval import Candidate, Footprint, GlobalDescriptor, make_descriptor, retrieve
 
 __all__ = ["FixReason", "MatcherKind", "LocalFeatures", "LocalMatcher", "SiftMatcher",
            "AbsoluteConfig", "AbsoluteFix", "AbsoluteFixResult", "AbsoluteLocalizer"]
-
-
-class FixReason(enum.Enum):
-    """Why Layer 1 gave no fix."""
-
-    INVALID_INPUT = "invalid_input"    # NaN/inf input, altitude <= 1 m, view too oblique, or
-                                       # footprint too small/large for the map's levels
-    NO_TEXTURE = "no_texture"          # flat or noise-only view (water, fog)
-    OUTSIDE_MAP = "outside_map"        # the prior's search region holds no covered window
-    NO_MATCH = "no_match"              # too few feature matches / homography inliers
-    GEOMETRY = "geometry"              # homography inconsistent with scale 1 / north-up
-    LOW_CONFIDENCE = "low_confidence"  # combined confidence below the threshold
-
-
-@dataclass(frozen=True)
-class AbsoluteConfig:
-    """Layer-1 settings (defaults tuned on synthetic cross-appearance views).
-
-    Attributes:
-        descriptor: global descriptor for retrieval.
-        matcher: local matcher for refinement.
-        retrieval: search-region settings.
-        max_upsample: the view is never enlarged more than this to reach a level's GSD.
-        max_off_nadir_deg: every image corner ray must be within this angle of nadir.
-        min_texture_std: NO_TEXTURE below this grey-level std of the blurred view.
-        texture_blur_px: Gaussian sigma [px at the level] of that texture test.
-        min_view_keypoints: NO_TEXTURE below this many view SIFT keypoints.
-        max_view_pixels: the heading-up view is warped at a coarser GSD than the level's
-            when it would exceed this many pixels (bounds the SIFT cost).
-        view_max_features: strongest view features kept.
-        map_max_features: strongest map features kept per candidate box.
-        ratio: Lowe ratio.
-        ransac_threshold_px: MAGSAC threshold [map px].
-        ransac_max_iters, ransac_confidence: MAGSAC limits.
-        n_refine: candidates refined at most (best first).
-        guide_radius_m: a view feature only matches map features within this distance [m]
-            of where the retrieved window puts it (guided matching; bounds the retrieval
-            error tolerated).
-        min_inliers: fewer homography inliers -> NO_MATCH.
-        max_scale_error: accepted |local scale - 1|.
-        max_rotation_deg: accepted |local rotation|.
-        max_anisotropy: accepted ratio of the local Jacobian's singular values.
-        concentration_threshold: tau_d of the distribution-concentration confidence.
-        concentration_m: M, the number of sub-optimal peaks (the strongest other ones)
-            averaged by that confidence.
-        scale_ratio_threshold: tau_s of the pixel-scale similarity (0.8 in the paper).
-        inlier_threshold: n_th of the inlier confidence.
-        min_confidence: fixes with a lower combined confidence are rejected.
-        sigma_floor_m: smallest sigma of a perfect fix [m].
-        fit_sigma_factor: k_fit in the sigma formula.
-        attitude_sigma_rad: attitude error assumed for the ground-offset term [rad].
-    """
-
-    descriptor: DescriptorKind = DescriptorKind.HOG
-    matcher: MatcherKind = MatcherKind.SIFT
-    retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
-    max_upsample: float = 1.25
-    max_off_nadir_deg: float = 60.0
-    min_texture_std: float = 3.0
-    texture_blur_px: float = 3.0
-    min_view_keypoints: int = 25
-    max_view_pixels: int = 200_000
-    view_max_features: int = 1000
-    map_max_features: int = 4000
-    ratio: float = 0.8
-    ransac_threshold_px: float = 3.0
-    ransac_max_iters: int = 2000
-    ransac_confidence: float = 0.999
-    n_refine: int = 3
-    guide_radius_m: float = 25.0
-    min_inliers: int = 10
-    max_scale_error: float = 0.15
-    max_rotation_deg: float = 8.0
-    max_anisotropy: float = 1.2
-    concentration_threshold: float = 0.1
-    concentration_m: int = 4
-    scale_ratio_threshold: float = 0.8
-    inlier_threshold: int = 60
-    min_confidence: float = 0.05
-    sigma_floor_m: float = 0.5
-    fit_sigma_factor: float = 2.0
-    attitude_sigma_rad: float = 0.005
-
-
-@dataclass(frozen=True)
-class AbsoluteFix:
-    """A Layer-1 position fix of the camera centre (horizontal, world ENU).
-
-    Attributes:
-        t: capture time [s].
-        p_en: (2,) camera (east, north) [m].
-        cov_en: (2, 2) covariance [m^2].
-        sigma_m: per-axis standard deviation [m].
-        confidence: combined confidence C = C_d * C_s * C_n in (0, 1].
-        c_concentration, c_scale, c_inliers: the factors C_d, C_s, C_n.
-        gsd_ratio: UAV GSD / satellite GSD.
-        n_matches, n_inliers: ratio-test matches and homography inliers.
-        rms_px: inlier residual [map px].
-        scale, rotation_deg, anisotropy: local homography geometry at the view centre.
-        level: pyramid level matched.
-        window_px: the chosen retrieval window ``(x0, y0, w, h)`` [px on level].
-        candidate_rank: rank of the chosen window among the retrieved peaks (0 = best).
-        retrieval_score: its cosine score.
-        homography: (3, 3) north-up view coordinates (level px, origin at g_c) -> map px.
-        matches_image_px: (N, 2) inlier positions in the input image [px] (distorted).
-        matches_map_px: (N, 2) the matching map positions [px on ``level``].
-    """
-
-    t: float
-    p_en: np.ndarray
-    cov_en: np.ndarray
-    sigma_m: float
-    confidence: float
-    c_concentration: float
-    c_scale: float
-    c_inliers: float
-    gsd_ratio: float
-    n_matches: int
-    n_inliers: int
-    rms_px: float
-    scale: float
-    rotation_deg: float
-    anisotropy: float
-    level: int
-    window_px: tuple[int, int, int, int]
-    candidate_rank: int
-    retrieval_score: float
-    homography: np.ndarray
-    matches_image_px: np.ndarray
-    matches_map_px: np.ndarray
-
-    def to_position_fix(self, up: float, var_up: float, *, arrival: float | None = None,
-                        lever_arm_body: np.ndarray | None = None,
-                        robust: bool = False) -> PositionFix:
-        """A 3-D :class:`~vgnav.estimation.measurements.PositionFix` for the estimator.
-
-        Layer 1 measures only E and N; give the vertical as a loose value (e.g. the
-        current estimate with a large ``var_up``). The fix is of the camera centre: pass
-        ``lever_arm_body = body_T_cam[:3, 3]``.
-        """
-        cov = np.zeros((3, 3))
-        cov[:2, :2] = self.cov_en
-        cov[2, 2] = float(var_up)
-        return PositionFix(self.t, np.array([self.p_en[0], self.p_en[1], float(up)]), cov,
-                           arrival=arrival, lever_arm_body=lever_arm_body, robust=robust)
-
-
-@dataclass(frozen=True)
-class AbsoluteFixResult:
-    """Outcome of one Layer-1 query: a ``fix`` or a ``reason`` (never both).
-
-    Attributes:
-        t: capture time [s].
-        fix: the accepted fix, or None.
-        reason: why there is no fix, or None.
-        detail: one line for logs.
-        candidates: the retrieved peaks (for display).
-        rejected: the best refined fix that failed the confidence test (for display).
-        timings: seconds spent in ``prepare``, ``retrieval``, ``refinement``, ``total``.
-    """
-
-    t: float
-    fix: AbsoluteFix | None
-    reason: FixReason | None
-    detail: str = ""
-    candidates: tuple[Candidate, ...] = ()
-    rejected: AbsoluteFix | None = None
-    timings: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -564,6 +403,11 @@ class AbsoluteLocalizer:
                              + (cfg.fit_sigma_factor * rms * level.gsd) ** 2 / n_inl
                              + (h * cfg.attitude_sigma_rad) ** 2)
         sigma = sig_meas / max(conf, 1e-3)
+        # heading: a rotation about the inliers' centroid, per-axis residual rms/sqrt(2)
+        spread = float(np.sqrt(np.sum((src - src.mean(axis=0)) ** 2)))
+        sig_rot = math.sqrt(math.radians(cfg.rotation_sigma_floor_deg) ** 2
+                            + (cfg.fit_sigma_factor * rms / math.sqrt(2.0) / max(spread, 1e-6)) ** 2)
+        sig_rot_deg = math.degrees(sig_rot) / max(conf, 1e-3)
         # inlier positions back in the input image (for display)
         ch, sh = math.cos(view.heading), math.sin(view.heading)
         d = np.column_stack([ch * src[:, 0] - sh * src[:, 1], sh * src[:, 0] + ch * src[:, 1]])
@@ -577,4 +421,4 @@ class AbsoluteLocalizer:
         return AbsoluteFix(t, p_en, np.eye(2) * sigma ** 2, sigma, conf, conc, c_scale, c_inl,
                            ratio, int(n_matches), n_inl, rms, scale, rot, aniso, view.level,
                            cands[rank].window_px, rank, cands[rank].score, H,
-                           img, dst.astype(np.float64))
+                           img, dst.astype(np.float64), sig_rot_deg)
