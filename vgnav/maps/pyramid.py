@@ -26,6 +26,9 @@ This matches ``vgnav.vision.render.GroundTexture``.
 Cache: ``cache_dir/vgnav_map_<key>.npz`` where ``key`` hashes the tiles (file bytes and
 corners), the frame origin, the GSD, the bounds and the config; written atomically and
 loaded back instead of rebuilding. A corrupt or stale cache file is rebuilt.
+
+The resampling into the ENU raster (:func:`resample_source`, :func:`source_bounds_en`)
+lives in :mod:`vgnav.maps.resample`; both are importable from here too.
 """
 
 from __future__ import annotations
@@ -41,14 +44,14 @@ import numpy as np
 
 from vgnav.geo import LocalFrame
 from vgnav.io.atomic import atomic_path
-from vgnav.maps.tiles import MapSource, area_prefilter
+from vgnav.maps.resample import resample_source, source_bounds_en
+from vgnav.maps.tiles import MapSource
 
 __all__ = ["PyramidConfig", "MapLevel", "MapPyramid", "clahe", "sift_features",
            "orientation_blocks", "summed_area", "CACHE_VERSION"]
 
 #: Bumped whenever the cached content or its meaning changes.
 CACHE_VERSION = 1
-_ROW_CHUNK = 256  # output rows resampled per pyproj call
 
 
 @dataclass(frozen=True)
@@ -261,75 +264,6 @@ def _level_from_gray(index: int, gsd: float, east0: float, north0: float, gray: 
     return MapLevel(index, gsd, east0, north0, gray, valid, xy[order], size[order], angle[order],
                     resp[order], desc[order], summed_area(orientation_blocks(gray, valid, cfg)),
                     summed_area(vblocks), s)
-
-
-def _tile_enu_box(frame: LocalFrame, tile) -> tuple[float, float, float, float]:
-    """ENU box (e_min, n_min, e_max, n_max) [m] of a tile's border (sampled, pyproj)."""
-    lat0, lon0, lat1, lon1 = tile.corners
-    s = np.linspace(0.0, 1.0, 9)
-    lat = np.concatenate([np.full_like(s, lat0), np.full_like(s, lat1), lat0 + s * (lat1 - lat0),
-                          lat0 + s * (lat1 - lat0)])
-    lon = np.concatenate([lon0 + s * (lon1 - lon0), lon0 + s * (lon1 - lon0), np.full_like(s, lon0),
-                          np.full_like(s, lon1)])
-    e, n, _ = frame.to_enu(lat, lon, np.full_like(lat, frame.origin.alt))
-    return float(e.min()), float(n.min()), float(e.max()), float(n.max())
-
-
-def resample_source(source: MapSource, frame: LocalFrame, gsd: float,
-                    bounds_en: tuple[float, float, float, float]
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Resample the tiles into a north-up ENU raster (see the module docstring).
-
-    Args:
-        source: the tiles (painted in order).
-        frame: local ENU frame.
-        gsd: output pixel size [m/px].
-        bounds_en: ``(e_min, n_min, e_max, n_max)`` [m]; the raster's outer top-left corner
-            is ``(e_min, n_max)`` and it has ``ceil(extent / gsd)`` pixels per axis.
-
-    Returns:
-        ``(color (H, W, 3) uint8 BGR, valid (H, W) bool)``.
-    """
-    e_min, n_min, e_max, n_max = bounds_en
-    w = int(math.ceil((e_max - e_min) / gsd - 1e-9))
-    h = int(math.ceil((n_max - n_min) / gsd - 1e-9))
-    color = np.zeros((h, w, 3), np.uint8)
-    valid = np.zeros((h, w), bool)
-    for tile in source.tiles:
-        te0, tn0, te1, tn1 = _tile_enu_box(frame, tile)
-        c0 = max(0, int(math.floor((te0 - e_min) / gsd)) - 2)
-        c1 = min(w, int(math.ceil((te1 - e_min) / gsd)) + 2)
-        r0 = max(0, int(math.floor((n_max - tn1) / gsd)) - 2)
-        r1 = min(h, int(math.ceil((n_max - tn0) / gsd)) + 2)
-        if c0 >= c1 or r0 >= r1:
-            continue
-        tw, th = tile.size
-        native = min((te1 - te0) / tw, (tn1 - tn0) / th)
-        src, fx, fy = area_prefilter(tile.bgr().astype(np.float32), gsd / native)
-        cols = e_min + (np.arange(c0, c1) + 0.5) * gsd
-        for ra in range(r0, r1, _ROW_CHUNK):
-            rb = min(r1, ra + _ROW_CHUNK)
-            rows = n_max - (np.arange(ra, rb) + 0.5) * gsd
-            ee, nn = np.meshgrid(cols, rows)
-            lat, lon, _ = frame.to_geodetic(ee, nn, np.zeros_like(ee))
-            tc, tr = tile.latlon_to_pixel(lat, lon)
-            inside = (tc >= -0.5) & (tc <= tw - 0.5) & (tr >= -0.5) & (tr <= th - 0.5)
-            if not inside.any():
-                continue
-            mx = ((tc + 0.5) / fx - 0.5).astype(np.float32)
-            my = ((tr + 0.5) / fy - 0.5).astype(np.float32)
-            sampled = cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            block = color[ra:rb, c0:c1]
-            block[inside] = np.clip(np.rint(sampled[inside]), 0, 255).astype(np.uint8)
-            valid[ra:rb, c0:c1] |= inside
-    return color, valid
-
-
-def source_bounds_en(source: MapSource, frame: LocalFrame) -> tuple[float, float, float, float]:
-    """ENU box ``(e_min, n_min, e_max, n_max)`` [m] around all tiles."""
-    boxes = np.array([_tile_enu_box(frame, t) for t in source.tiles])
-    return (float(boxes[:, 0].min()), float(boxes[:, 1].min()), float(boxes[:, 2].max()),
-            float(boxes[:, 3].max()))
 
 
 @dataclass(frozen=True, eq=False)
