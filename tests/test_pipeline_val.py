@@ -96,6 +96,32 @@ def test_far_pad_at_low_resolution_gives_no_pose_rather_than_a_wrong_one(landing
     assert rec.n_matched < 8, rec
 
 
+def test_innovation_gate_rejects_a_pose_the_prediction_rules_out(landing):
+    # The same frame and prediction (1.5 m off): accepted when the prediction's covariance allows
+    # the correction, rejected (GATE) when it claims 5 cm; no covariance: no gate.
+    fl, frames = landing(1024)
+    gt = groundtruth_trajectory(fl)
+    pts = landmarks_enu(fl.landmarks, LocalFrame.from_origin(fl.origin))
+    i = int(np.argmin(np.abs(frames_times(fl, frames) - 120.0)))
+    T = _pose(gt, frames_times(fl, frames)[i])
+    T_pred = T.copy()
+    T_pred[:3, 3] += [1.2, -0.9, 0.0]
+    out = {}
+    for name, cov in (("loose", np.eye(3) * 2.0 ** 2), ("tight", np.eye(3) * 0.05 ** 2), ("none", None)):
+        src = LandmarkPoseSource(frames, fl.landmarks.names, pts, ValPipelineConfig(), fl.t0_ns)
+        out[name] = (src.solve(i, T_pred, cov), src.records[-1])
+    for name in ("loose", "none"):
+        fix, rec = out[name]
+        assert rec.status is FrameStatus.ACCEPTED, rec
+        assert np.linalg.norm(fix.world_T_body[:3, 3] - T[:3, 3]) < 0.3
+    fix, rec = out["tight"]
+    assert fix is None and rec.status is FrameStatus.REJECTED and rec.reason.startswith("GATE"), rec
+
+
+def frames_times(fl, frames):
+    return (np.asarray(frames.stamps_ns) - fl.t0_ns) / 1e9
+
+
 class _TruthPoseSource:
     """A stand-in for LandmarkPoseSource: noisy true poses every frame (tests the loop, not vision)."""
 

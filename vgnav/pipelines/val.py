@@ -168,7 +168,7 @@ class LandmarkPoseSource:
         self.camera = frames.camera
         self.body_T_cam = np.asarray(frames.body_T_cam, float)
         self.frontend = LandmarkFrontend(cfg.frontend)
-        # Front-end sizes are given for a 1024 px wide image (it scales them); the vote works in pixels.
+        # Front-end sizes are given for a 1024 px wide image (it scales them); so is the acquisition radius.
         r_ref = cfg.acquisition_radius_px
         self._wide = LandmarkFrontend(replace(cfg.frontend, gate_px=r_ref, window_px=2.0 * r_ref,
                                               shift_consensus=False))
@@ -192,7 +192,8 @@ class LandmarkPoseSource:
         T = sol.world_T_cam
         p_cam = (self.points[fm0.visible] - T[:3, 3]) @ T[:3, :3]
         uv = self.camera.project(p_cam)
-        uv = np.where(np.isfinite(uv), uv, -1e9)
+        behind = ~(p_cam[:, 2] > self.camera.near)
+        uv = np.where(np.isfinite(uv) & ~behind[:, None], uv, -1e9)   # never matched
         return self.frontend.rematch(fm0, self.camera, self.names, self.points, uv, self.cfg.verify_px)
 
     def _hypotheses(self, fm0: FrameMatches) -> list[np.ndarray]:
@@ -274,7 +275,10 @@ class LandmarkPoseSource:
                 continue
             sol, dt = self._solve(fm, wTc)
             t_solve += dt
-            why = sol if not isinstance(sol, PoseSolution) else gated.reason(sol)
+            if not isinstance(sol, PoseSolution):
+                status = status if isinstance(status, str) else sol   # a gate reason says more
+                continue
+            why = gated.reason(sol)
             if why is not None:
                 status = why
                 continue
