@@ -13,9 +13,10 @@ from vgnav.pipelines.flight_vision import VisionMode, resolve_vision
 @pytest.fixture(scope="module")
 def landing_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("vision") / "landing"
-    # 95-135 s of the approach at 2 Hz (short and cheap, landmarks in view); GNSS for the start.
-    assert main(["simulate", "landing", "--out", str(out), "--duration", "135", "--camera-rate", "2",
-                 "--resolution", "1024x540", "--seed", "5"]) == 0
+    # The approach to 135 s at 1 Hz (cheap). At 2048 px the cones are resolved from ~310 m
+    # (t > ~40 s; at 1024 px only from ~110 m, after the heading has drifted by ~15 deg).
+    assert main(["simulate", "landing", "--out", str(out), "--duration", "135", "--camera-rate", "1",
+                 "--resolution", "2048x1080", "--seed", "5"]) == 0
     return out
 
 
@@ -49,7 +50,7 @@ def test_run_val_ekf_and_filter_with_landmarks(landing_dir, tmp_path, capsys):
         assert late.sum() > 10
         p_gt = np.column_stack([np.interp(t[late], gt_t, fl.groundtruth.p[:, a]) for a in range(3)])
         err = np.linalg.norm(est.p[late] - p_gt, axis=1)
-        # without landmarks (IMU + baro only after 25 s) both would be off by tens of metres here
+        # without landmarks (IMU + baro only after 25 s) the filter is off by hundreds of metres here
         assert np.median(err) < 3.0, (name, np.median(err))
 
 

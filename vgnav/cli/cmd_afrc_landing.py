@@ -27,7 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"camera frame rate (default: {d.camera_rate:g})")
     p.add_argument("--resolution", default=f"{d.resolution[0]}x{d.resolution[1]}", metavar="WxH",
                    help="camera resolution at the paper's 84 x 44.3 deg field of view (default: "
-                        f"{d.resolution[0]}x{d.resolution[1]}; the paper's camera: 4096x2160)")
+                        f"{d.resolution[0]}x{d.resolution[1]}, the paper's camera; at 1024x540 the cones "
+                        "are resolved only within ~110 m of the pad)")
     p.add_argument("--gnss-until", type=float, default=d.gnss_until, metavar="S",
                    help=f"GNSS fixes (initialisation) before S seconds only (default: {d.gnss_until:g})")
     p.add_argument("--modes", nargs="+", default=[m.value for m in d.modes],

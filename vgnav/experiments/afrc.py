@@ -53,6 +53,9 @@ class AfrcConfig:
     Attributes:
         seed: simulation seed. duration: flight length [s] (the approach ends ~158.5 s).
         camera_rate: frame rate [Hz]. resolution: (width, height) [px] at 84 x 44.3 deg.
+            Default: the paper's 4096 x 2160 camera at 2 Hz (rendering a 4K frame takes
+            ~0.7 s here). At 1024 px the cones along the TLOF sides and the lead-in line
+            are unresolved beyond ~110 m, and no pose is measured until then.
         night: night scene (landmarks are lights; the light detector is used).
         gnss_until: GNSS fixes only before this time [s] (initialisation), denied after.
         modes: vgnav estimators to run (each with the front-end in its loop).
@@ -63,8 +66,8 @@ class AfrcConfig:
 
     seed: int = 1
     duration: float = 160.0
-    camera_rate: float = 10.0
-    resolution: tuple[int, int] = (1024, 540)
+    camera_rate: float = 2.0
+    resolution: tuple[int, int] = (4096, 2160)
     night: bool = False
     gnss_until: float = 25.0
     modes: tuple[EstimatorMode, ...] = (EstimatorMode.ISAM2, EstimatorMode.FILTER)
