@@ -184,3 +184,20 @@ def test_turning_flight_is_not_fitted_as_a_line():
     fixes = [PositionFix(t=float(k), p_world=np.array([r * np.cos(w * k), r * np.sin(w * k), 100.0]),
                          cov=np.full(3, 1.0)) for k in t]
     assert try_initialize(fixes, [], _level_accel(), InitConfig()) is None
+
+
+def test_only_a_pose_that_pins_every_axis_starts_the_estimator():
+    # A yaw-only pose prior (1 rad about the horizontal axes, 1 km in translation: a compass)
+    # must not become the initial state; a landmark pose (cm, mrad) does, and fixes still can.
+    T = pose_from_euler(0.0, 0.0, 0.4, np.array([5.0, 6.0, 100.0]))
+    loose = np.diag([1.0, 1.0, 0.03 ** 2, 1e6, 1e6, 1e6])
+    tight = np.diag([1e-4, 1e-4, 1e-4, 0.04, 0.04, 0.09])
+    compass = LandmarkPoseFix(t=1.0, world_T_body=T, cov=loose)
+    assert try_initialize([], [compass], _level_accel(), InitConfig()) is None
+    t = np.arange(0.0, 4.01, 0.5)
+    fixes = _fixes(t, [0.0, 0.0, 100.0], [10.0, 0.0, 0.0])
+    t0, prior = try_initialize(fixes, [compass], _level_accel(), InitConfig(anchor_first=False))
+    assert t0 == pytest.approx(4.0) and _yaw(prior.world_T_body) == pytest.approx(0.0, abs=1e-6)  # the course
+    pose = LandmarkPoseFix(t=2.0, world_T_body=T, cov=tight)
+    t0, prior = try_initialize([], [compass, pose], _level_accel(), InitConfig())
+    assert t0 == 2.0 and np.allclose(prior.world_T_body, T) and max(prior.sigma_pos) == pytest.approx(0.5)

@@ -39,6 +39,10 @@ class InitConfig:
         anchor_first: start at the window's first fix with loose priors (the
             driver then adds the window's fixes as factors), instead of at its
             last fix with a prior summarising the whole fit.
+        pose_init_max_sigma_pos, pose_init_max_sigma_rot: a pose measurement starts
+            the estimator only if it determines the pose this well [m], [rad] (every
+            axis); looser ones (e.g. a yaw-only pose prior from a compass) wait for
+            the start like any other measurement.
     """
 
     window: float = 3.0
@@ -50,6 +54,8 @@ class InitConfig:
     anchor_first: bool = True
     sigma_accel_bias: float = 0.1
     sigma_gyro_bias: float = 0.003
+    pose_init_max_sigma_pos: float = 10.0
+    pose_init_max_sigma_rot: float = 0.2
 
 
 def roll_pitch_from_accel(accel_mean: np.ndarray) -> tuple[float, float]:
@@ -105,6 +111,15 @@ def _choose_window(fixes: list[PositionFix], cfg: InitConfig):
     return None
 
 
+def _determines_pose(m: LandmarkPoseFix, cfg: InitConfig) -> bool:
+    """True when the pose measurement's covariance pins every axis (see ``pose_init_max_*``)."""
+    w = np.linalg.eigvalsh(0.5 * (m.cov + m.cov.T))
+    rot = np.linalg.eigvalsh(0.5 * (m.cov[:3, :3] + m.cov[:3, :3].T))
+    pos = np.linalg.eigvalsh(0.5 * (m.cov[3:, 3:] + m.cov[3:, 3:].T))
+    return bool(np.isfinite(w).all() and rot.max() <= cfg.pose_init_max_sigma_rot ** 2
+                and pos.max() <= cfg.pose_init_max_sigma_pos ** 2)
+
+
 def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel: np.ndarray,
                    cfg: InitConfig) -> tuple[float, StatePrior] | None:
     """Initial time and prior from what has arrived so far, or None to keep waiting.
@@ -117,8 +132,9 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
     """
     roll, pitch = roll_pitch_from_accel(accel.mean(axis=0)) if len(accel) else (0.0, 0.0)
     sig_b = dict(sigma_accel_bias=cfg.sigma_accel_bias, sigma_gyro_bias=cfg.sigma_gyro_bias)
-    if poses:
-        m = poses[-1]
+    usable = [m for m in poses if _determines_pose(m, cfg)]
+    if usable:
+        m = usable[-1]
         sd = np.sqrt(np.diag(m.cov))
         return m.t, StatePrior(world_T_body=m.world_T_body, v_world=np.zeros(3),
                                sigma_rot=tuple(np.maximum(sd[:3], 0.02)),
