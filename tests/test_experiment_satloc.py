@@ -143,9 +143,10 @@ def test_acceptance_default_survey_seed1(tmp_path):
 
     Measured (fixed-lag, horizontal, t >= 20 s), seeds 1 / 2 / 3, with Layer 1's heading fed to the
     estimator (``layer1_heading``): vgnav final MLE 3.26 / 2.52 / 3.23 m, online 3.91 / 2.84 / 3.37 m,
-    success 100 % each (online and final); SatLoc KF 241 / 213 / 77 m. Without the heading measurement
+    success 100 % each (online and final); SatLoc KF (its INS with the simulated compass)
+    20.3 / 25.2 / 16.1 m, without the compass 241 / 213 / 77 m. Without the heading measurement
     seed 1 gave 5.65 m final, 7.02 m online. The final-MLE bound is the issue's target (5 m; ~50 %
-    margin over seed 1, the worst of the three).
+    margin over seed 1, the worst of the three), and so is the KF ratio (at most half).
     """
     cfg = SatlocSurveyConfig(seeds=(1,), configs=(Ablation.FULL,), rerun=False, plots=False)
     rep = run_satloc_survey(cfg, tmp_path)
@@ -156,4 +157,5 @@ def test_acceptance_default_survey_seed1(tmp_path):
     assert v["online"]["mle"] <= 6.0
     assert v["online"]["success"] >= 0.95
     assert v["online"]["mle"] <= 0.5 * kf["online"]["mle"]
+    assert rep.metrics["config"]["kf_compass"] is not None     # the baseline's INS has its compass
     assert v["layers"]["absolute"]["accepted"] >= 50

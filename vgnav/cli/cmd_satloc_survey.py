@@ -32,6 +32,9 @@ def add_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-ablation", action="store_true",
                    help="run the full pipeline only (not the rows without Layer 1, 2, 3 and with static fusion)")
     p.add_argument("--no-baseline", action="store_true", help="skip the paper's SatLoc KF")
+    p.add_argument("--kf-no-compass", action="store_true",
+                   help="give the SatLoc KF's INS no simulated compass (its heading then drifts with the gyro "
+                        "bias; default: a 1 Hz compass, 1 deg noise, 2 deg per-flight bias)")
     p.add_argument("--workers", type=int, default=d.workers, metavar="N",
                    help=f"processes for the runs of a flight (default: {d.workers})")
     p.add_argument("--no-rerun", action="store_true", help="do not write the .rrd file")
@@ -54,6 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def config_from_args(args: argparse.Namespace) -> SatlocSurveyConfig:
     """The experiment configuration of parsed arguments (VgnavError on bad values)."""
+    from vgnav.experiments.heading_aid import CompassConfig
     from vgnav.sim.camera_sim import parse_resolution
 
     if not args.camera_rate > 0:
@@ -65,8 +69,9 @@ def config_from_args(args: argparse.Namespace) -> SatlocSurveyConfig:
     return SatlocSurveyConfig(seeds=tuple(args.seeds), duration=args.duration, gnss_until=args.gnss_until,
                               camera_rate=args.camera_rate, resolution=parse_resolution(args.resolution),
                               mode=EstimatorMode(args.mode), ablation=not args.no_ablation,
-                              baseline=not args.no_baseline, workers=args.workers, rerun=not args.no_rerun,
-                              plots=not args.no_plots)
+                              baseline=not args.no_baseline,
+                              kf_compass=None if args.kf_no_compass else CompassConfig(),
+                              workers=args.workers, rerun=not args.no_rerun, plots=not args.no_plots)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -48,6 +48,7 @@ from vgnav.io.atomic import write_json_atomic, write_text_atomic
 from vgnav.maps.pyramid import MapPyramid
 from vgnav.maps.tiles import MapSource, tiles_from_enu_raster
 from vgnav.metrics.stats import SUCCESS_THRESHOLD_M, success_rate
+from vgnav.experiments.heading_aid import CompassConfig, compass_fixes
 from vgnav.pipelines.flight_vision import VisionContext, VisionMode, VisionOptions, run_satloc_kf_on_flight
 from vgnav.pipelines.satloc import LayerId, LayerRecord, SatlocFrontendInLoop, SatlocPipelineConfig, SatlocSource
 from vgnav.runner import estimator_config
@@ -114,6 +115,9 @@ class SatlocSurveyConfig:
         map_gsd: satellite map pyramid GSD [m/px]. success_threshold: [m].
         workers: processes for the runs of a seed (1: in this process).
         rerun, plots: write the .rrd / the PNGs.
+        kf_compass: a simulated compass for the SatLoc KF's INS (its flight-controller
+            attitude, which the paper takes from the UAV; :mod:`vgnav.experiments.heading_aid`);
+            None: an INS without heading aid, whose heading drifts with the gyro bias.
         view_every: keep Layer 1's view and matches of every k-th query for Rerun.
         frame_log_period: log a camera frame to Rerun this often [s].
     """
@@ -135,6 +139,7 @@ class SatlocSurveyConfig:
     workers: int = 2
     rerun: bool = True
     plots: bool = True
+    kf_compass: CompassConfig | None = field(default_factory=CompassConfig)
     view_every: int = 4
     frame_log_period: float = 2.0
 
@@ -356,7 +361,10 @@ def _execute(s: _Seed, row: Ablation, est: Estimator) -> SurveyRun:
     if est is Estimator.SATLOC_KF:
         vopts = VisionOptions(mode=VisionMode.SATLOC, satloc=pcfg, map_gsd=cfg.map_gsd, frame_cache=False)
         ctx = VisionContext(s.cam.finish(fl), vopts, frames=s.frames, pyramid=s.pyramid)
-        res, loop = run_satloc_kf_on_flight(ctx, s.stream, estimator_config(fl, EstimatorMode.FILTER, cfg.estimator))
+        aids = () if cfg.kf_compass is None else compass_fixes(
+            s.gt, 0.0, cfg.duration, cfg.kf_compass, np.random.default_rng([s.seed, 0xC0]))
+        res, loop = run_satloc_kf_on_flight(ctx, s.stream, estimator_config(fl, EstimatorMode.FILTER, cfg.estimator),
+                                            ins_aids=aids)
         return SurveyRun(s.seed, row, est, res.online, None, tuple(loop.records), wall_s=time.perf_counter() - w0)
     keep = cfg.view_every if (row is Ablation.FULL and cfg.rerun) else 0
     src = SatlocSource(s.frames, s.pyramid, pcfg, fl.t0_ns, keep_views=keep)
@@ -454,7 +462,10 @@ def _config_dict(cfg: SatlocSurveyConfig) -> dict:
     return {"seeds": [int(x) for x in cfg.seeds], "duration": cfg.duration, "gnss_until": cfg.gnss_until,
             "eval_from": cfg.t_eval, "camera_rate": cfg.camera_rate, "resolution": list(cfg.resolution),
             "mode": cfg.mode.value, "rows": [r.value for r in cfg.rows], "baseline": cfg.baseline,
-            "success_threshold_m": cfg.success_threshold, "map_gsd": cfg.map_gsd, "workers": cfg.workers}
+            "success_threshold_m": cfg.success_threshold, "map_gsd": cfg.map_gsd, "workers": cfg.workers,
+            "kf_compass": None if cfg.kf_compass is None else {
+                "rate_hz": cfg.kf_compass.rate_hz, "sigma_deg": cfg.kf_compass.sigma_deg,
+                "bias_sigma_deg": cfg.kf_compass.bias_sigma_deg}}
 
 
 def _seed_metrics(cfg: SatlocSurveyConfig, s: _Seed, runs: list[SurveyRun], wall: float) -> dict:

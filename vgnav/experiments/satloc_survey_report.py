@@ -48,7 +48,12 @@ def format_tables(cfg: SatlocSurveyConfig, m: dict) -> str:
         w, h = cfg.resolution
         lines += [f"SatLoc survey (simulated), seed {seed}: {cfg.duration:g} s, {w}x{h} px @ {cfg.camera_rate:g} Hz, "
                   f"GNSS until {cfg.gnss_until:g} s; horizontal errors on t >= {cfg.t_eval:g} s; "
-                  f"success = share of path with error < {cfg.success_threshold:g} m", "",
+                  f"success = share of path with error < {cfg.success_threshold:g} m",
+                  "SatLoc KF attitude: INS " + ("without heading aid" if cfg.kf_compass is None else
+                                                f"+ simulated compass ({cfg.kf_compass.rate_hz:g} Hz, "
+                                                f"{cfg.kf_compass.sigma_deg:g} deg noise, "
+                                                f"{cfg.kf_compass.bias_sigma_deg:g} deg bias sigma)")
+                  if cfg.baseline else "", "",
                   "Table 5 - ablation: MLE [m] (RMSE), success [%], output rate [Hz] (estimates per second)"]
         head = f"  {'configuration':<30}"
         if cfg.baseline:

@@ -215,11 +215,14 @@ def run_val_ekf_on_flight(b: VisionContext, stream: MeasurementStream, ekf_cfg: 
     return res, loop
 
 
-def run_satloc_kf_on_flight(b: VisionContext, stream: MeasurementStream, base: EstimatorConfig = EstimatorConfig()):
+def run_satloc_kf_on_flight(b: VisionContext, stream: MeasurementStream, base: EstimatorConfig = EstimatorConfig(),
+                            ins_aids: tuple = ()):
     """The SatLoc KF with its own front-end loop over a flight; returns (RunResult, SatlocKfInLoop).
 
     The layers take attitude and height from a vgnav filter fed with IMU, barometer and
     the fixes only (the flight controller's INS); the KF's own state is Layer 1's prior.
+    ``ins_aids``: extra measurements for that INS only (e.g. a simulated compass,
+    :mod:`vgnav.experiments.heading_aid`).
     """
     flight, opts = b.flight, b.opts
     if b.mode is not VisionMode.SATLOC:
@@ -231,6 +234,8 @@ def run_satloc_kf_on_flight(b: VisionContext, stream: MeasurementStream, base: E
     P0 = np.diag(np.square(prior.sigma_pos[:2]))
     loop = SatlocKfInLoop(b.frames, b.pyramid, opts.satloc, flight.t0_ns, t_avail, prior.world_T_body[:2, 3], P0)
     w0 = time.perf_counter()
+    if ins_aids:
+        stream = replace(stream, measurements=tuple(stream.measurements) + tuple(ins_aids))
     ins = run_estimator(stream, replace(base, mode=EstimatorMode.FILTER, online_covariance=False,
                                         final_covariance=False), frontends=(loop,))
     t = np.asarray(loop.out_t)
