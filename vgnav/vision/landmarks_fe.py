@@ -32,7 +32,9 @@ One call per frame (the VAL paper's "Compute Predicted Landing Lights" and
    * ``Detector.HOUGH`` (night, the paper's references): ``cv2.HoughCircles``
      (gradient method) with radii about the expected blob size, centres refined by
      the same weighted centroid.
-3. **Match** predicted to detected by the optimal bipartite assignment
+3. **Match** the *resolved* predictions (``min_separation``: landmarks predicted closer
+   than 1.4 blob diameters to another are left out — they merge in the image) to
+   the detections by the optimal bipartite assignment
    (``scipy.optimize.linear_sum_assignment``) on pixel distances with the radial
    gate Δp_r (``gate_px``): pairs farther apart than the gate are excluded before
    the solve (so they cannot distort it) and never reported; each landmark gets at
@@ -58,8 +60,10 @@ and the predicted depth, so they are resolution-independent by construction.
 All pixel coordinates are distorted pixels of the real image, OpenCV convention
 (the centre of the top-left pixel is (0, 0)).
 
-The detectors live in :mod:`vgnav.vision.landmark_detectors`; this module holds the
-options, the per-frame result, the gated matching and the orchestration.
+The detectors live in :mod:`vgnav.vision.landmark_detectors`, the pure matching
+functions in :mod:`vgnav.vision.landmark_matching`; this module holds the options,
+the per-frame result, the orchestration and :meth:`LandmarkFrontend.rematch`
+(assignment to new predictions without detecting again).
 """
 
 from __future__ import annotations
