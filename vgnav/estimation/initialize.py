@@ -113,11 +113,9 @@ def _choose_window(fixes: list[PositionFix], cfg: InitConfig):
 
 def _determines_pose(m: LandmarkPoseFix, cfg: InitConfig) -> bool:
     """True when the pose measurement's covariance pins every axis (see ``pose_init_max_*``)."""
-    w = np.linalg.eigvalsh(0.5 * (m.cov + m.cov.T))
-    rot = np.linalg.eigvalsh(0.5 * (m.cov[:3, :3] + m.cov[:3, :3].T))
-    pos = np.linalg.eigvalsh(0.5 * (m.cov[3:, 3:] + m.cov[3:, 3:].T))
-    return bool(np.isfinite(w).all() and rot.max() <= cfg.pose_init_max_sigma_rot ** 2
-                and pos.max() <= cfg.pose_init_max_sigma_pos ** 2)
+    rot = np.linalg.eigvalsh(m.cov[:3, :3])      # LandmarkPoseFix keeps cov symmetric and finite
+    pos = np.linalg.eigvalsh(m.cov[3:, 3:])
+    return bool(rot.max() <= cfg.pose_init_max_sigma_rot ** 2 and pos.max() <= cfg.pose_init_max_sigma_pos ** 2)
 
 
 def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel: np.ndarray,

@@ -17,7 +17,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from vgnav.errors import VgnavError
 from vgnav.estimation.measurements import LandmarkPoseFix
@@ -65,7 +64,7 @@ def compass_fixes(gt: Trajectory, t_from: float, t_to: float, cfg: CompassConfig
         return ()
     ts = np.arange(lo, hi, 1.0 / cfg.rate_hz)
     g = gt.interpolate(ts)
-    R = Rotation.from_quat(np.column_stack([g.q_wxyz[:, 1:], g.q_wxyz[:, :1]])).as_matrix()
+    R = g.rotations.as_matrix()
     bias = rng.normal(0.0, cfg.bias_sigma_deg) if cfg.bias_sigma_deg > 0 else 0.0
     noise = bias + rng.normal(0.0, cfg.sigma_deg, ts.size)
     sigma = math.hypot(cfg.sigma_deg, cfg.bias_sigma_deg)

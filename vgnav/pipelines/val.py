@@ -202,11 +202,10 @@ class LandmarkPoseSource:
         P = fm0.uv_visible[res]
         cap = self.cfg.frontend.shift_tolerance_px * self.cfg.frontend.pixel_scale(self.camera.width)
         tol = shift_tolerance(P, cap)
-        shifts = [np.zeros(2)]
-        for sh, _ in shift_hypotheses(P, fm0.detections, self._acq_radius, tol, self.cfg.hypotheses):
-            if min(np.linalg.norm(sh - o) for o in shifts) > tol:
-                shifts.append(sh)
-        return shifts
+        # The hypotheses are already more than 2 tol apart; only the zero shift can repeat one.
+        return [np.zeros(2)] + [sh for sh, _ in shift_hypotheses(P, fm0.detections, self._acq_radius, tol,
+                                                                  self.cfg.hypotheses)
+                                if np.linalg.norm(sh) > tol]
 
     def solve(self, i: int, world_T_body_pred: np.ndarray | None,
               cov_p_pred: np.ndarray | None = None) -> LandmarkPoseFix | None:

@@ -81,22 +81,8 @@ def consensus_shift(pred_uv: np.ndarray, det_uv: np.ndarray, gate_px: float,
     of itself shifted by it. The best-supported proposal (ties: smallest summed
     residual) is refined to the mean displacement of its supporting pairs.
     """
-    P = np.asarray(pred_uv, float).reshape(-1, 2)
-    D = np.asarray(det_uv, float).reshape(-1, 2)
-    if P.shape[0] == 0 or D.shape[0] == 0:
-        return np.zeros(2), 0
-    props, res, disp, ok = _shift_support(P, D, gate_px, tol_px)
-    if props.shape[0] == 0:
-        return np.zeros(2), 0
-    sup = res <= tol_px
-    n = sup.sum(axis=1)
-    cost = np.where(sup, res, 0.0).sum(axis=1)
-    best = int(np.lexsort((cost, -n))[0])
-    keep = sup[best]
-    # Refine: mean displacement of each supporting landmark's nearest pair.
-    chosen = [disp[i][ok[i]][np.argmin(np.linalg.norm(disp[i][ok[i]] - props[best], axis=1))]
-              for i in np.flatnonzero(keep)]
-    return np.mean(chosen, axis=0), int(n[best])
+    best = shift_hypotheses(pred_uv, det_uv, gate_px, tol_px, k=1, min_support=1)
+    return best[0] if best else (np.zeros(2), 0)
 
 
 def _shift_support(P: np.ndarray, D: np.ndarray, gate_px: float, tol_px: float):
