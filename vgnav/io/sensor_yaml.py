@@ -25,6 +25,20 @@ from vgnav.flight import CameraInfo, GeodeticOrigin, ImuNoise
 #: Tolerance on ``R^T R - I`` and ``det R - 1`` for T_BS (EuRoC prints ~12 digits).
 RIGID_TOL = 1e-5
 
+#: ``camera_model`` values read (vgnav's camera is a pinhole, :mod:`vgnav.vision.camera`).
+CAMERA_MODELS = ("pinhole",)
+#: ``distortion_model`` values read: OpenCV's radial-tangential (k1, k2, p1, p2).
+DISTORTION_MODELS = ("radtan",)
+#: Other spellings of a supported distortion model (EuRoC writes ``radial-tangential``).
+DISTORTION_ALIASES = {"radial-tangential": "radtan"}
+_UNSUPPORTED_DISTORTION = {
+    m: "vgnav's camera model is pinhole with radial-tangential distortion only; "
+       "re-calibrate with radtan" for m in ("equidistant", "equi", "fov", "kannala-brandt",
+                                             "kannala_brandt")}
+_UNSUPPORTED_CAMERA = {
+    m: "vgnav's camera model is pinhole only" for m in ("omni", "ds", "eucm", "double-sphere",
+                                                       "fisheye", "kannala-brandt")}
+
 _OPENCV_DIRECTIVE = re.compile(r"^%YAML[:\s]")
 _FLOAT_TEXT = re.compile(r"^[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?$")
 
@@ -168,18 +182,34 @@ def number_list(doc: YamlDoc, key: str, n: int, *, hint: str = "") -> list[float
     return [as_float(doc, key, v, what=f"a list of {n} numbers") for v in value]
 
 
-def choice(doc: YamlDoc, key: str, allowed: tuple[str, ...], *, required: bool = True
+def choice(doc: YamlDoc, key: str, allowed: tuple[str, ...], *, required: bool = True,
+           aliases: dict[str, str] | None = None, known: dict[str, str] | None = None
            ) -> str | None:
-    """A string key whose value (case-insensitive) is one of ``allowed``."""
+    """A string key whose value (case-insensitive) is one of ``allowed``.
+
+    Args:
+        aliases: other spellings accepted for an allowed value (e.g. EuRoC's
+            ``radial-tangential`` for ``radtan``); the allowed value is returned.
+        known: values that are recognised but not supported, each with the reason
+            (the error then says so instead of "expected one of").
+    """
+    aliases = aliases or {}
+    spelled = tuple(allowed) + tuple(a for a in aliases if a not in allowed)
     if key not in doc.data:
         if required:
             raise doc.error(key, f"missing required key '{key}' (expected one of "
-                                 f"{', '.join(allowed)})")
+                                 f"{', '.join(spelled)})")
         return None
     v = doc.data[key]
-    if not isinstance(v, str) or v.strip().lower() not in allowed:
-        raise doc.error(key, f"expected one of {', '.join(allowed)}, got {_describe(v)}")
-    return v.strip().lower()
+    w = v.strip().lower() if isinstance(v, str) else None
+    if w in allowed:
+        return w
+    if w in aliases:
+        return aliases[w]
+    if known and w in known:
+        raise doc.error(key, f"'{v.strip()}' is not supported: {known[w]} (supported: "
+                             f"{', '.join(spelled)})")
+    raise doc.error(key, f"expected one of {', '.join(spelled)}, got {_describe(v)}")
 
 
 def transform(doc: YamlDoc, key: str = "T_BS") -> np.ndarray:
@@ -253,7 +283,12 @@ def read_imu_yaml(path: str | Path) -> tuple[float, ImuNoise, np.ndarray]:
 
 
 def read_camera_yaml(path: str | Path) -> CameraInfo:
-    """EuRoC ``cam0/sensor.yaml`` (pinhole + radtan only)."""
+    """EuRoC ``cam0/sensor.yaml`` (pinhole + radtan only).
+
+    ``distortion_model`` may be spelled ``radtan`` (Kalibr, vgnav) or
+    ``radial-tangential`` (EuRoC); other models (``equidistant``, ...) are refused
+    with a message listing what is supported.
+    """
     doc = load_yaml(path)
     choice(doc, "sensor_type", ("camera",), required=False)
     body_T_cam = transform(doc, "T_BS")
@@ -263,11 +298,12 @@ def read_camera_yaml(path: str | Path) -> CameraInfo:
             or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in res)):
         raise doc.error("resolution", f"expected [width, height] as two positive integers, "
                                       f"got {_describe(res)}")
-    choice(doc, "camera_model", ("pinhole",))
+    choice(doc, "camera_model", CAMERA_MODELS, known=_UNSUPPORTED_CAMERA)
     fu, fv, cu, cv = number_list(doc, "intrinsics", 4, hint="[fu, fv, cu, cv]")
     if not (fu > 0 and fv > 0):
         raise doc.error("intrinsics", f"focal lengths fu, fv must be > 0, got {fu!r}, {fv!r}")
-    choice(doc, "distortion_model", ("radtan",))
+    choice(doc, "distortion_model", DISTORTION_MODELS, aliases=DISTORTION_ALIASES,
+           known=_UNSUPPORTED_DISTORTION)
     k1, k2, p1, p2 = number_list(doc, "distortion_coefficients", 4, hint="[k1, k2, p1, p2]")
     return CameraInfo(resolution=(int(res[0]), int(res[1])), intrinsics=(fu, fv, cu, cv),
                       distortion=(k1, k2, p1, p2), rate_hz=rate, body_T_cam=body_T_cam)
