@@ -47,6 +47,7 @@ from vgnav.estimation.driver import MeasurementStream, run_estimator  # noqa: E4
 from vgnav.estimation.filter import MarginalizingFilter  # noqa: E402
 from vgnav.estimation.stream import StreamOptions, flight_stream  # noqa: E402
 from vgnav.estimation.timeline import GraphUpdate  # noqa: E402
+from vgnav.sensors.baro import BaroOptions  # noqa: E402
 from vgnav.sim import FixParams, Scenario, SimConfig, simulate  # noqa: E402
 
 STATE_COUNTS = (100, 1000, 5000)
@@ -60,7 +61,7 @@ def make_stream(duration: float, seed: int = 7) -> MeasurementStream:
     """A simulated survey flight: IMU 200 Hz, 2 Hz fixes (3 m / 5 m sigma, no delay), no baro."""
     flight = simulate(SimConfig(Scenario.SURVEY, seed=seed, duration=duration, imu_rate_hz=200.0,
                                 fix=FixParams(rate_hz=2.0, delay_s=0.0)))
-    return flight_stream(flight, StreamOptions(use_baro=False, robust_fixes=False))
+    return flight_stream(flight, StreamOptions(robust_fixes=False, sensors={"baro": BaroOptions(use=False)}))
 
 
 @dataclass

@@ -15,7 +15,6 @@ from scipy.spatial.transform import Rotation
 
 from vgnav.estimation import factors as F
 from vgnav.estimation.measurements import (
-    BaroAltitude,
     ImuSample,
     LandmarkPoseFix,
     PositionFix,
@@ -24,6 +23,8 @@ from vgnav.estimation.measurements import (
     WorldVelocity,
 )
 from vgnav.flight import ImuNoise
+from vgnav.sensors.baro import BARO_BIAS, BaroAltitude, altitude_to_kpa, baro_factor
+from vgnav.sensors.base import StateKeys
 
 EPS = 1e-6
 
@@ -194,19 +195,19 @@ def test_robust_fix_downweights_a_50m_outlier():
 @pytest.mark.parametrize("h", [-400.0, 0.0, 12.5, 668.0, 3000.0, 9000.0])
 def test_altitude_to_kpa_round_trips_through_gtsam(h):
     f = gtsam.BarometricFactor(X(0), Z(0), 101.0, gtsam.noiseModel.Isotropic.Sigma(1, 1.0))
-    np.testing.assert_allclose(f.heightOut(F.altitude_to_kpa(h)), h, atol=1e-7)
+    np.testing.assert_allclose(f.heightOut(altitude_to_kpa(h)), h, atol=1e-7)
 
 
 def test_altitude_to_kpa_is_standard_atmosphere_like():
     # about 101.3 kPa at sea level and ~1.2 kPa less per 100 m near the ground
-    assert F.altitude_to_kpa(0.0) == pytest.approx(101.325, abs=0.15)
-    assert F.altitude_to_kpa(0.0) - F.altitude_to_kpa(100.0) == pytest.approx(1.2, abs=0.05)
+    assert altitude_to_kpa(0.0) == pytest.approx(101.325, abs=0.15)
+    assert altitude_to_kpa(0.0) - altitude_to_kpa(100.0) == pytest.approx(1.2, abs=0.05)
 
 
 def test_baro_factor_error_is_altitude_plus_bias_minus_measured():
     pose = _pose([0.1, 0.2, 0.3], [3.0, 4.0, 120.0])
     m = BaroAltitude(t=0.0, altitude=118.0, sigma=0.5)
-    f = F.baro_factor(4, m)
+    f = baro_factor(StateKeys(4), m)
     assert list(f.keys()) == [X(4), Z(4)]
     vals = gtsam.Values()
     vals.insert(X(4), pose)
@@ -251,9 +252,10 @@ def test_relative_pose_factor_error_closed_form():
 
 def test_baro_bias_between_sigma_scales_with_sqrt_dt():
     for dt in (0.2, 0.8):
-        f = F.baro_bias_between(0, 1, dt, 0.05)
+        f = BARO_BIAS.between_factor(0, 1, dt)
+        assert list(f.keys()) == [Z(0), Z(1)]
         np.testing.assert_allclose(f.noiseModel().sigmas(), [0.05 * np.sqrt(dt)], rtol=1e-12)
-    assert F.baro_bias_between(0, 1, 0.0, 0.05).noiseModel().sigmas()[0] > 0  # never singular
+    assert BARO_BIAS.between_factor(0, 1, 0.0).noiseModel().sigmas()[0] > 0  # never singular
 
 
 def test_dispatch_and_key_dims():
@@ -270,9 +272,10 @@ def test_dispatch_and_key_dims():
 def test_prior_factors_mean_and_sigmas():
     T = _pose([0.0, 0.0, 0.5], [1.0, 2.0, 3.0])
     prior = F.StatePrior(world_T_body=T.matrix(), v_world=np.array([1.0, 0.0, 0.0]))
-    g = F.prior_factors(0, prior, with_baro=True)
+    g = F.prior_factors(0, prior, (BARO_BIAS,))
     assert g.size() == 4
-    assert F.prior_factors(0, prior, with_baro=False).size() == 3
+    assert F.prior_factors(0, prior).size() == 3
+    np.testing.assert_allclose(g.at(3).noiseModel().sigmas(), [BARO_BIAS.prior_sigma])
     vals = gtsam.Values()
     vals.insert(X(0), T)
     vals.insert(V(0), np.array([1.0, 0.0, 0.0]))

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from vgnav.errors import FormatError, VgnavError
-from vgnav.flight import (BaroData, CameraData, CameraInfo, FixData, Flight, GeodeticOrigin,
+from vgnav.sensors.baro import BaroData
+from vgnav.flight import (CameraData, CameraInfo, FixData, Flight, GeodeticOrigin,
                           GroundTruth, ImuData, Landmarks)
 from vgnav.io.flight_reader import read_flight
 from vgnav.io.flight_writer import write_flight
@@ -46,7 +47,7 @@ def flight_dir(tmp_path: Path) -> Path:
     gt = GroundTruth(s.copy(), rng.normal(size=(N, 3)), q, np.zeros((N, 3)), np.zeros((N, 3)),
                      np.zeros((N, 3)))
     lm = Landmarks(("a", "b", "c"), np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]]))
-    f = Flight("ok", imu, GeodeticOrigin(34.0, -117.0, 700.0), cam0=cam, baro=baro, fix=fix,
+    f = Flight("ok", imu, GeodeticOrigin(34.0, -117.0, 700.0), cam0=cam, sensors={"baro": baro}, fix=fix,
                groundtruth=gt, landmarks=lm)
 
     def images(d: Path) -> None:
@@ -195,7 +196,7 @@ def test_header_names_compared_loosely(flight_dir):
     rows[0] = "# Timestamp ,  ALTITUDE [feet?]"
     rows[1] = rows[1].replace(",", " ,  ")
     path.write_bytes(("\r\n".join(rows) + "\r\n").encode())
-    assert read_flight(flight_dir).baro.altitude.shape == (N // 4,)
+    assert read_flight(flight_dir).sensor("baro").altitude.shape == (N // 4,)
 
 
 def test_gt_quaternion_not_unit(flight_dir):

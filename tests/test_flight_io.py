@@ -14,7 +14,8 @@ from scipy.spatial.transform import Rotation
 
 from vgnav.cli.main import main
 from vgnav.errors import FormatError, VgnavError
-from vgnav.flight import (BaroData, CameraData, CameraInfo, FixData, Flight, GeodeticOrigin,
+from vgnav.sensors.baro import BaroData
+from vgnav.flight import (CameraData, CameraInfo, FixData, Flight, GeodeticOrigin,
                           GroundTruth, ImuData, ImuNoise, Landmarks)
 from vgnav.io.csvio import Column, Kind, read_table, write_table
 from vgnav.io.flight_reader import read_flight, read_groundtruth_csv, read_imu_csv
@@ -61,7 +62,7 @@ def make_flight(rng: np.random.Generator, n: int = 400, *, cam: bool = True) -> 
     lm = Landmarks(("TLOF Cone 1", "LIC_2"), np.array([[34.959163, -117.881696, 701.25],
                                                         [34.959211, -117.881333, 700.0]]))
     return Flight("test flight", imu, GeodeticOrigin(34.95910012345678, -117.88170098765432, 693.2),
-                  cam0=cam0, baro=baro, fix=fix, groundtruth=gt, landmarks=lm,
+                  cam0=cam0, sensors={"baro": baro}, fix=fix, groundtruth=gt, landmarks=lm,
                   extra={"map": {"path": "maps/afrc.tif", "format": "geotiff"}, "notes": [1, 2.5]})
 
 
@@ -95,9 +96,9 @@ def test_round_trip_is_exact(tmp_path):
         assert_arrays_identical(getattr(g.groundtruth, attr), getattr(f.groundtruth, attr))
     for attr in ("stamps_ns", "arrival_ns", "position", "sigma"):
         assert_arrays_identical(getattr(g.fix, attr), getattr(f.fix, attr))
-    assert_arrays_identical(g.baro.stamps_ns, f.baro.stamps_ns)
-    assert_arrays_identical(g.baro.altitude, f.baro.altitude)
-    assert (g.baro.sigma, g.baro.rate_hz) == (f.baro.sigma, f.baro.rate_hz)
+    assert_arrays_identical(g.sensor("baro").stamps_ns, f.sensor("baro").stamps_ns)
+    assert_arrays_identical(g.sensor("baro").altitude, f.sensor("baro").altitude)
+    assert (g.sensor("baro").sigma, g.sensor("baro").rate_hz) == (f.sensor("baro").sigma, f.sensor("baro").rate_hz)
     assert g.cam0.filenames == f.cam0.filenames
     assert_arrays_identical(g.cam0.stamps_ns, f.cam0.stamps_ns)
     assert g.cam0.image_dir == out / "mav0/cam0/data"
@@ -319,7 +320,7 @@ def test_euroc_sequence_loads_unchanged(tmp_path):
     ref = make_euroc(root)
     f = read_flight(root)
     assert f.name == "MH_01_easy" and f.origin is None and f.extra == {}
-    assert f.baro is None and f.fix is None and f.landmarks is None
+    assert f.sensor("baro") is None and f.fix is None and f.landmarks is None
     assert f.imu.stamps_ns.tolist() == ref["stamps"]  # exact int64, no float rounding
     assert f.imu.gyro[3, 1] == float(ref["gyro"][3][1])
     assert f.imu.accel[-1, 2] == float(ref["accel"][-1][2])

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from vgnav.estimation.measurements import (
-    BaroAltitude,
     ImuSample,
     LandmarkPoseFix,
     PositionFix,
@@ -17,6 +16,8 @@ from vgnav.estimation.measurements import (
     WorldVelocity,
     arrival_time,
 )
+
+from vgnav.sensors.baro import BaroAltitude  # noqa: E402  (a plug-in measurement, same checks)
 
 NAN = float("nan")
 NOT_PD = np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]])   # symmetric, eigenvalue -1

@@ -20,7 +20,7 @@ def _arrays(flight):
     """Every numeric array of a flight, by name."""
     out = {}
     for name in ("imu", "baro", "fix", "groundtruth"):
-        obj = getattr(flight, name)
+        obj = flight.sensor(name) if name == "baro" else getattr(flight, name)
         for f in dataclasses.fields(obj):
             value = getattr(obj, f.name)
             if isinstance(value, np.ndarray):
@@ -61,14 +61,14 @@ def test_sensor_streams_are_independent(noisy):
     np.testing.assert_array_equal(changed.imu.accel, noisy.imu.accel)
     np.testing.assert_array_equal(changed.imu.gyro, noisy.imu.gyro)
     imu_changed = simulate(dataclasses.replace(NOISY, imu_noise=ImuNoise(accel_noise_density=1e-3)))
-    np.testing.assert_array_equal(imu_changed.baro.altitude, noisy.baro.altitude)
+    np.testing.assert_array_equal(imu_changed.sensor("baro").altitude, noisy.sensor("baro").altitude)
     np.testing.assert_array_equal(imu_changed.fix.position, noisy.fix.position)
 
 
 def test_stamps_are_exact_multiples_of_the_period(noisy):
     t0 = noisy.t0_ns
     assert t0 == 1_700_000_000 * 10 ** 9
-    for stamps, period in ((noisy.imu.stamps_ns, 5_000_000), (noisy.baro.stamps_ns, 50_000_000),
+    for stamps, period in ((noisy.imu.stamps_ns, 5_000_000), (noisy.sensor("baro").stamps_ns, 50_000_000),
                            (noisy.fix.stamps_ns, 100_000_000)):
         assert stamps.dtype == np.int64
         assert np.all((stamps - t0) % period == 0)
@@ -109,11 +109,11 @@ def test_imu_bias_random_walk_and_turn_on_bias(noisy):
 
 
 def test_baro_white_noise_and_drift(noisy, clean):
-    err = noisy.baro.altitude - clean.baro.altitude
+    err = noisy.sensor("baro").altitude - clean.sensor("baro").altitude
     params = NOISY.baro
     # First differences: the slow drift contributes almost nothing.
     np.testing.assert_allclose(np.diff(err).std() / np.sqrt(2.0), params.sigma, rtol=0.04)
-    assert noisy.baro.sigma == params.sigma and noisy.baro.rate_hz == params.rate_hz
+    assert noisy.sensor("baro").sigma == params.sigma and noisy.sensor("baro").rate_hz == params.rate_hz
     # Drift alone (negligible white noise), long run: stationary std and correlation time.
     drift_only = BaroParams(rate_hz=20.0, sigma=1e-12, drift_sigma=0.7, drift_tau=10.0)
     d = simulate_baro_noise(4_000_000, drift_only, np.random.default_rng(3))
@@ -162,13 +162,13 @@ def test_noise_free_is_exact(clean):
     idx = np.searchsorted(gt.stamps_ns, clean.fix.stamps_ns)
     np.testing.assert_array_equal(clean.fix.position, gt.p[idx])  # no outliers either
     np.testing.assert_array_equal(clean.fix.sigma, 0.01)
-    assert clean.baro.sigma == 0.01
+    assert clean.sensor("baro").sigma == 0.01
     # Baro = height above the origin's ellipsoidal height, through pyproj.
-    bidx = np.searchsorted(gt.stamps_ns, clean.baro.stamps_ns)
+    bidx = np.searchsorted(gt.stamps_ns, clean.sensor("baro").stamps_ns)
     p = gt.p[bidx]
     _, _, h = LocalFrame.from_origin(clean.origin).to_geodetic(p[:, 0], p[:, 1], p[:, 2])
-    np.testing.assert_allclose(clean.baro.altitude, h - clean.origin.alt, atol=1e-6)
-    assert np.abs(clean.baro.altitude - p[:, 2]).max() < 0.05  # earth curvature only
+    np.testing.assert_allclose(clean.sensor("baro").altitude, h - clean.origin.alt, atol=1e-6)
+    assert np.abs(clean.sensor("baro").altitude - p[:, 2]).max() < 0.05  # earth curvature only
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gtsam
 import numpy as np
 import pytest
@@ -10,6 +12,7 @@ from gtsam.symbol_shorthand import B, V, X, Z
 from vgnav.estimation import factors as F
 from vgnav.estimation.backends import IncrementalBackend, SmootherConfig
 from vgnav.estimation.timeline import GraphUpdate, StateEstimate, StateTimeline, TimelineConfig
+from vgnav.sensors.baro import BARO_BIAS
 
 IMU_DT = 0.005
 G = F.GRAVITY
@@ -30,7 +33,8 @@ def _stationary(t0: float, t1: float):
 
 
 def _timeline(split=True, rate=5.0, horizon=5.0, baro=None, imu_until=2.0):
-    tl = StateTimeline(TimelineConfig(keyframe_rate_hz=rate, split=split, horizon=horizon, baro_bias_rw=baro),
+    tl = StateTimeline(TimelineConfig(keyframe_rate_hz=rate, split=split, horizon=horizon,
+                                      blocks=() if baro is None else (replace(BARO_BIAS, random_walk=baro),)),
                        F.ImuModelConfig())
     tl.add_imu(*_stationary(0.0, imu_until))
     return tl
@@ -231,7 +235,7 @@ def test_preintegration_outside_the_buffer_is_an_error():
 # -- GraphUpdate ---------------------------------------------------------------------------
 
 def test_merge_cancels_pending_factors():
-    f = F.baro_bias_between(0, 1, 0.2, 0.05)
+    f = BARO_BIAS.between_factor(0, 1, 0.2)
     u1 = GraphUpdate(factors=[(0, f), (1, f)], timestamps={X(0): 0.0}, new_states=[0])
     u1.removed = [7]
     u2 = GraphUpdate(factors=[(2, f)], removed=[1, 9], timestamps={X(1): 0.2}, new_states=[1])

@@ -10,8 +10,10 @@ See docs/flight-format.md for the on-disk form.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -121,23 +123,6 @@ class CameraData:
 
 
 @dataclass(frozen=True)
-class BaroData:
-    """Barometric altitude: height above the origin's ellipsoidal height [m].
-
-    Attributes:
-        stamps_ns: (N,) int64 [ns].
-        altitude: (N,) [m].
-        sigma: white-noise standard deviation [m] (from sensor.yaml, if given).
-        rate_hz: nominal rate [Hz] (from sensor.yaml, if given).
-    """
-
-    stamps_ns: np.ndarray
-    altitude: np.ndarray
-    sigma: float | None = None
-    rate_hz: float | None = None
-
-
-@dataclass(frozen=True)
 class FixData:
     """Absolute position fixes in the world ENU frame.
 
@@ -188,7 +173,9 @@ class Flight:
         name: flight name (``flight.yaml``; the directory name when absent).
         imu: IMU samples.
         origin: geodetic origin of the world frame (None for plain EuRoC data).
-        cam0, baro, fix, groundtruth, landmarks: optional sensors / tables.
+        cam0, fix, groundtruth, landmarks: optional sensors / tables.
+        sensors: data of the plug-in sensors (:mod:`vgnav.sensors`), by plug-in name
+            (e.g. ``{"baro": BaroData}``); a sensor absent from the flight has no entry.
         path: the directory it was read from (None when built in memory).
         extra: further ``flight.yaml`` keys, kept verbatim (e.g. ``map``).
     """
@@ -197,12 +184,16 @@ class Flight:
     imu: ImuData
     origin: GeodeticOrigin | None = None
     cam0: CameraData | None = None
-    baro: BaroData | None = None
     fix: FixData | None = None
     groundtruth: GroundTruth | None = None
     landmarks: Landmarks | None = None
     path: Path | None = None
     extra: dict = field(default_factory=dict)
+    sensors: Mapping[str, Any] = field(default_factory=dict)
+
+    def sensor(self, name: str) -> Any:
+        """The data of plug-in sensor ``name``, or None when the flight has none."""
+        return self.sensors.get(name)
 
     @property
     def t0_ns(self) -> int:

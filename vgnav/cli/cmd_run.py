@@ -9,6 +9,7 @@ from pathlib import Path
 from vgnav.errors import VgnavError
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
 from vgnav.estimation.stream import StreamOptions, groundtruth_trajectory
+from vgnav.sensors.baro import BaroOptions
 from vgnav.estimation.timeline import TimelineConfig
 from vgnav.io.flight_reader import read_flight
 from vgnav.pipelines.flight_vision import Baseline, VisionMode, VisionOptions
@@ -55,8 +56,8 @@ def options_from_args(args: argparse.Namespace, modes: tuple[EstimatorMode, ...]
     fix_until = getattr(args, "fix_until", None)
     if fix_until is not None and not fix_until >= 0:
         raise VgnavError(f"--fix-until must be >= 0 seconds, got {fix_until}")
-    stream = StreamOptions(use_fix=not getattr(args, "no_fix", False), use_baro=not getattr(args, "no_baro", False),
-                           fix_until=fix_until)
+    sensors = {"baro": BaroOptions(use=False)} if getattr(args, "no_baro", False) else {}
+    stream = StreamOptions(use_fix=not getattr(args, "no_fix", False), fix_until=fix_until, sensors=sensors)
     out = Path(getattr(args, "out", ".") or ".")
     vision = VisionOptions(mode=VisionMode(getattr(args, "vision", "auto")), cache_dir=out / ".map-cache")
     return RunOptions(modes=modes, base=base, stream=stream, vision=vision)

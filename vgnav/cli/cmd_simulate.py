@@ -100,7 +100,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 
 def format_summary(flight: Flight, config: SimConfig, out: str) -> str:
     """A few lines describing the written flight."""
-    imu, baro, fix = flight.imu, flight.baro, flight.fix
+    imu, baro, fix = flight.imu, flight.sensor("baro"), flight.fix
     lines = [
         f"simulated '{config.scenario.value}' -> {out}",
         f"  name {flight.name}, seed {config.seed}, "

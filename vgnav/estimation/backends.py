@@ -16,9 +16,10 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, V, X, Z
+from gtsam.symbol_shorthand import B, V, X
 
 from vgnav.estimation.timeline import GraphUpdate, StateEstimate
+from vgnav.sensors.base import StateBlock
 
 
 @dataclass(frozen=True)
@@ -41,8 +42,12 @@ class SmootherConfig:
     cache_covariances: bool = True
 
 
-def isam2_params(cfg: SmootherConfig) -> gtsam.ISAM2Params:
-    """ISAM2 parameters with QR factorisation and per-type relinearisation thresholds."""
+def isam2_params(cfg: SmootherConfig, blocks: tuple[StateBlock, ...] = ()) -> gtsam.ISAM2Params:
+    """ISAM2 parameters with QR factorisation and per-type relinearisation thresholds.
+
+    Nuisance blocks bring their own thresholds, scaled like the core's
+    (``relinearize_threshold / 0.1``: the default leaves them as declared).
+    """
     p = gtsam.ISAM2Params()
     p.setFactorization("QR")
     p.relinearizeSkip = cfg.relinearize_skip
@@ -51,16 +56,17 @@ def isam2_params(cfg: SmootherConfig) -> gtsam.ISAM2Params:
     thr.insert(("x", np.r_[np.full(3, 0.1 * k), np.full(3, k)]))
     thr.insert(("v", np.full(3, k)))
     thr.insert(("b", np.full(6, k * 1e-2)))  # biases move little: own, tighter threshold
-    thr.insert(("z", np.full(1, k)))
+    for blk in blocks:
+        thr.insert((blk.letter, np.full(blk.dim, blk.relinearize_threshold * k / 0.1)))
     p.setRelinearizeThreshold(thr)
     return p
 
 
-def read_state(values: gtsam.Values, i: int) -> StateEstimate:
-    """StateEstimate of index i from a Values."""
-    z = values.atDouble(Z(i)) if values.exists(Z(i)) else 0.0
+def read_state(values: gtsam.Values, i: int, blocks: tuple[StateBlock, ...] = ()) -> StateEstimate:
+    """StateEstimate of index i from a Values (with each of ``blocks`` present there)."""
+    nuisance = {b.letter: b.read(values, i) for b in blocks if values.exists(b.key(i))}
     return StateEstimate(gtsam.NavState(values.atPose3(X(i)), values.atVector(V(i))),
-                         values.atConstantBias(B(i)), z)
+                         values.atConstantBias(B(i)), nuisance)
 
 
 def position_covariance_world(pose: gtsam.Pose3, pose_cov: np.ndarray) -> np.ndarray:
@@ -72,8 +78,9 @@ def position_covariance_world(pose: gtsam.Pose3, pose_cov: np.ndarray) -> np.nda
 class IncrementalBackend:
     """iSAM2 (full history) or GTSAM's IncrementalFixedLagSmoother (``cfg.lag``)."""
 
-    def __init__(self, cfg: SmootherConfig) -> None:
+    def __init__(self, cfg: SmootherConfig, blocks: tuple[StateBlock, ...] = ()) -> None:
         self.cfg = cfg
+        self.blocks = tuple(blocks)
         self._handle_index: dict[int, int] = {}
         self._handle_factor: dict[int, gtsam.NonlinearFactor] = {}
         self._cache: dict[int, StateEstimate] = {}   # estimates of marginalised states
@@ -87,9 +94,9 @@ class IncrementalBackend:
 
     def _make(self) -> None:
         if self.cfg.lag is None:
-            self._solver = gtsam.ISAM2(isam2_params(self.cfg))
+            self._solver = gtsam.ISAM2(isam2_params(self.cfg, self.blocks))
         else:
-            self._solver = gtsam.IncrementalFixedLagSmoother(self.cfg.lag, isam2_params(self.cfg))
+            self._solver = gtsam.IncrementalFixedLagSmoother(self.cfg.lag, isam2_params(self.cfg, self.blocks))
 
     @property
     def _isam(self) -> gtsam.ISAM2:
@@ -111,8 +118,8 @@ class IncrementalBackend:
             sym = gtsam.Symbol(k)
             if chr(sym.chr()) == "x":
                 i = sym.index()
-                keys = [X(i), V(i), B(i)] + ([Z(i)] if Z(i) in self._key_time else [])
-                self._cache[i] = read_state(self._estimate_keys(keys), i)
+                keys = [X(i), V(i), B(i)] + [b.key(i) for b in self.blocks if b.key(i) in self._key_time]
+                self._cache[i] = read_state(self._estimate_keys(keys), i, self.blocks)
                 if self.cfg.cache_covariances:
                     cov = self.position_covariance(i)
                     if cov is not None:
@@ -152,7 +159,7 @@ class IncrementalBackend:
         old solver's estimate cannot be read (normally ``calculateEstimate`` is used)."""
         for k in upd.timestamps:
             if upd.values.exists(k) and not self._values.exists(k):
-                self._values.insert(_single(upd.values, k))
+                self._values.insert(_single(upd.values, k, self.blocks))
         if self.cfg.lag is not None and self._updates_since_prune == 0:
             for k in list(self._values.keys()):
                 if k not in self._key_time:
@@ -185,7 +192,7 @@ class IncrementalBackend:
             self._handle_factor.pop(h, None)
         for k in upd.values.keys():
             if not values.exists(k):
-                values.insert(_single(upd.values, k))
+                values.insert(_single(upd.values, k, self.blocks))
         key_time = {**self._key_time, **upd.timestamps}
         for with_new in (True, False):
             factors = dict(self._handle_factor)
@@ -217,7 +224,7 @@ class IncrementalBackend:
         keep = gtsam.Values()
         for k in values.keys():
             if k in used:
-                keep.insert(_single(values, k))
+                keep.insert(_single(values, k, self.blocks))
         if self.cfg.lag is None:
             res = self._solver.update(graph, keep)
         else:
@@ -237,14 +244,14 @@ class IncrementalBackend:
     def _estimate_keys(self, keys: list[int]) -> gtsam.Values:
         out = gtsam.Values()
         for k in keys:
-            out.insert(_estimate_one(self._solver, k))
+            out.insert(_estimate_one(self._solver, k, self.blocks))
         return out
 
     def estimate(self, i: int) -> StateEstimate:
         """Current estimate of state i (cached value once marginalised)."""
         if X(i) in self._key_time or (self.cfg.lag is None and self._isam.valueExists(X(i))):
-            keys = [X(i), V(i), B(i)] + ([Z(i)] if self._isam.valueExists(Z(i)) else [])
-            return read_state(self._estimate_keys(keys), i)
+            keys = [X(i), V(i), B(i)] + [b.key(i) for b in self.blocks if self._isam.valueExists(b.key(i))]
+            return read_state(self._estimate_keys(keys), i, self.blocks)
         if i in self._cache:
             return self._cache[i]
         raise KeyError(f"state {i} is unknown to the smoother")
@@ -284,7 +291,7 @@ class IncrementalBackend:
         out = {}
         for i in indices:
             if current.exists(X(i)):
-                out[i] = read_state(current, i)
+                out[i] = read_state(current, i, self.blocks)
             elif i in self._cache:
                 out[i] = self._cache[i]
         return out
@@ -297,25 +304,31 @@ class IncrementalBackend:
         return g, self._solver.calculateEstimate()
 
 
-#: GTSAM accessor suffix of each vgnav key type (``Values.at<T>``, ``calculateEstimate<T>``).
-_KEY_TYPE = {"x": "Pose3", "v": "Vector", "b": "ConstantBias", "z": "Double"}
+#: GTSAM accessor suffix of each core key type (``Values.at<T>``, ``calculateEstimate<T>``).
+_KEY_TYPE = {"x": "Pose3", "v": "Vector", "b": "ConstantBias"}
 
 
-def _key_type(key: int) -> str:
-    return _KEY_TYPE[chr(gtsam.Symbol(key).chr())]
+def _key_type(key: int, blocks: tuple[StateBlock, ...] = ()) -> str:
+    c = chr(gtsam.Symbol(key).chr())
+    if c in _KEY_TYPE:
+        return _KEY_TYPE[c]
+    for b in blocks:
+        if b.letter == c:
+            return b.value_type.value
+    raise KeyError(f"key type {c!r} is neither a core key nor one of the run's state blocks")
 
 
-def _single(values: gtsam.Values, key: int) -> gtsam.Values:
+def _single(values: gtsam.Values, key: int, blocks: tuple[StateBlock, ...] = ()) -> gtsam.Values:
     """A Values holding only ``key`` copied from ``values``."""
     out = gtsam.Values()
-    out.insert(key, getattr(values, "at" + _key_type(key))(key))
+    out.insert(key, getattr(values, "at" + _key_type(key, blocks))(key))
     return out
 
 
-def _estimate_one(solver, key: int) -> gtsam.Values:
+def _estimate_one(solver, key: int, blocks: tuple[StateBlock, ...] = ()) -> gtsam.Values:
     """A Values holding the solver's current estimate of ``key``."""
     out = gtsam.Values()
-    out.insert(key, getattr(solver, "calculateEstimate" + _key_type(key))(key))
+    out.insert(key, getattr(solver, "calculateEstimate" + _key_type(key, blocks))(key))
     return out
 
 

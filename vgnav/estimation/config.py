@@ -10,6 +10,7 @@ from vgnav.estimation.factors import ImuModelConfig
 from vgnav.estimation.filter import FilterConfig
 from vgnav.estimation.initialize import InitConfig
 from vgnav.estimation.timeline import TimelineConfig
+from vgnav.sensors.base import StateBlock
 
 
 class EstimatorMode(Enum):
@@ -46,8 +47,9 @@ class EstimatorConfig:
         smoother: iSAM2 / fixed-lag / batch options.
         filter: EKF-compatible filter options.
         init: initialisation options.
-        baro_bias_rw: barometer-bias random walk [m/sqrt(s)].
-        baro_bias_sigma: initial barometer-bias sigma [m].
+        blocks: nuisance-state blocks that replace a sensor plug-in's block of the same
+            letter (e.g. the barometer bias ``z`` with another random walk); blocks no
+            measurement of the run needs are ignored.
         fixed_lag: window of the fixed-lag smoother [s].
         filter_lag: window of the filter (>= largest delay for CAPTURE) [s].
         final_covariance: compute position covariances of the final estimate.
@@ -61,8 +63,7 @@ class EstimatorConfig:
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     init: InitConfig = field(default_factory=InitConfig)
-    baro_bias_rw: float = 0.05
-    baro_bias_sigma: float = 3.0
+    blocks: tuple[StateBlock, ...] = ()
     fixed_lag: float = 5.0
     filter_lag: float = 0.8
     final_covariance: bool = True

@@ -30,14 +30,12 @@ from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
 from vgnav.estimation.frontend import FrameFrontend, NavPrediction
 from vgnav.estimation.initialize import try_initialize
 from vgnav.estimation.measurements import (
-    BaroAltitude,
     LandmarkPoseFix,
     PositionFix,
-    RelativePose,
-    WorldDisplacement,
     arrival_time,
 )
 from vgnav.estimation.timeline import GraphUpdate, StateEstimate, StateTimeline
+from vgnav.sensors.base import Attach, StateBlock, blocks_of, is_binary
 from vgnav.trajectory import Trajectory, xyzw_to_wxyz
 
 
@@ -111,22 +109,24 @@ def _quat_xyzw(pose: gtsam.Pose3) -> np.ndarray:
 class _Run:
     """State of one run (kept small: the logic lives in the methods)."""
 
-    def __init__(self, cfg: EstimatorConfig, with_baro: bool) -> None:
+    def __init__(self, cfg: EstimatorConfig, blocks: tuple[StateBlock, ...]) -> None:
         self.cfg = cfg
         mode = cfg.mode
         tl = cfg.timeline
-        bias_rw = cfg.baro_bias_rw if with_baro else None
+        self.blocks = blocks
         if mode is EstimatorMode.FILTER:
             lag = cfg.filter_lag
-            tl = replace(tl, split=False, horizon=min(tl.horizon, max(lag - 0.05, 0.0)), baro_bias_rw=bias_rw)
-            self.backend = MarginalizingFilter(FilterConfig(lag=lag, keep_marginal_covariances=cfg.final_covariance))
+            tl = replace(tl, split=False, horizon=min(tl.horizon, max(lag - 0.05, 0.0)), blocks=blocks)
+            self.backend = MarginalizingFilter(FilterConfig(lag=lag, keep_marginal_covariances=cfg.final_covariance),
+                                               blocks=blocks)
         else:
             lag = None if mode is EstimatorMode.ISAM2 else cfg.fixed_lag
             horizon = tl.horizon if lag is None else min(tl.horizon, lag - 0.5)
             if horizon <= 0:
                 raise ValueError("fixed lag must exceed 0.5 s plus the largest measurement delay")
-            tl = replace(tl, split=True, horizon=horizon, baro_bias_rw=bias_rw)
-            self.backend = IncrementalBackend(replace(cfg.smoother, lag=lag, cache_covariances=cfg.final_covariance))
+            tl = replace(tl, split=True, horizon=horizon, blocks=blocks)
+            self.backend = IncrementalBackend(replace(cfg.smoother, lag=lag, cache_covariances=cfg.final_covariance),
+                                              blocks)
         self.timeline = StateTimeline(tl, cfg.imu)
         self.batch_factors: dict[int, gtsam.NonlinearFactor] | None = {} if mode is EstimatorMode.BATCH else None
         self.stats = RunStats()
@@ -181,7 +181,7 @@ class _Run:
         """Try to add m; False if it must wait for more IMU."""
         tl = self.timeline
         policy = self.cfg.delay_policy
-        if isinstance(m, (RelativePose, WorldDisplacement)):
+        if is_binary(m):
             i, u1 = tl.state_at(m.t_from, self.estimate)
             if i is None:
                 return self._not_yet(m.t_from)
@@ -194,7 +194,7 @@ class _Run:
             self.apply(upd)
             return True
         t_use = m.t
-        if isinstance(m, BaroAltitude):
+        if getattr(m, "attach", Attach.CAPTURE) is Attach.NEAREST_KEYFRAME:
             t_use = self._nearest_keyframe(m.t)
         elif policy is not DelayPolicy.CAPTURE and arrival_time(m) > m.t:
             t_use = arrival_time(m)
@@ -244,11 +244,11 @@ class _Run:
                 initial.insert(F.X(i), e.nav.pose())
                 initial.insert(F.V(i), e.nav.velocity())
                 initial.insert(F.B(i), e.bias)
-                if tl.cfg.baro_bias_rw is not None:
-                    initial.insert(F.Z(i), e.baro_bias)
+                for blk in self.blocks:
+                    initial.insert(blk.key(i), blk.to_gtsam(e.block_value(blk)))
             result = batch_optimize(graph, initial, self.cfg.smoother)
             covs = batch_position_covariances(graph, result, idx) if self.cfg.final_covariance else None
-            return times, [read_state(result, i) for i in idx], covs
+            return times, [read_state(result, i, self.blocks) for i in idx], covs
         if hasattr(self.backend, "finalize"):
             self.backend.finalize()
         final = self.backend.final_estimates(idx)
@@ -273,6 +273,20 @@ def _prediction(run: _Run, t: float, with_cov: bool) -> NavPrediction | None:
                          cov_p=cov)
 
 
+def run_blocks(stream: MeasurementStream, cfg: EstimatorConfig,
+               frontends: tuple[FrameFrontend, ...] = ()) -> tuple[StateBlock, ...]:
+    """The nuisance blocks of a run: those its measurements (and front-ends) declare,
+    each replaced by ``cfg.blocks``' block of the same letter when there is one."""
+    declared = {b.letter: b for b in blocks_of(stream.measurements)}
+    for fe in frontends:
+        for b in getattr(fe, "blocks", ()):
+            declared.setdefault(b.letter, b)
+    for b in cfg.blocks:
+        if b.letter in declared:
+            declared[b.letter] = b
+    return tuple(declared[k] for k in sorted(declared))
+
+
 def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=None,
                   frontends: tuple[FrameFrontend, ...] = ()) -> RunResult:
     """Run one estimator over a stream in arrival order.
@@ -294,8 +308,7 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
         # made it diverge in yaw on some flights (survey seed 4: online 2.3 -> 4.5 m);
         # the filter starts at the window's last fix with the fitted prior instead.
         cfg = replace(cfg, init=replace(cfg.init, anchor_first=False))
-    with_baro = any(isinstance(m, BaroAltitude) for m in stream.measurements)
-    run = _Run(cfg, with_baro)
+    run = _Run(cfg, run_blocks(stream, cfg, frontends))
     seq = itertools.count()
     # Queue of (arrival, capture, seq, measurement or (frontend, frame index)).
     queue: list = [(arrival_time(m), m.t, next(seq), m) for m in stream.measurements]
@@ -370,7 +383,6 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
             if init is None:
                 continue
             t0, prior = init
-            prior = replace(prior, sigma_baro_bias=cfg.baro_bias_sigma)
             # The timeline starts at t0: keep the IMU from the sample covering t0 on.
             k0 = max(int(np.searchsorted(imu_t, t0, side="right")) - 1, 0)
             tl.reset_imu(imu_t[k0:fed], gyro[k0:fed], accel[k0:fed])

@@ -7,7 +7,9 @@ displacement and world-frame velocity on selected axes) have analytic
 Jacobians tested against finite differences.
 
 Keys (``gtsam.symbol_shorthand``): X(i) Pose3 world_T_body, V(i) world
-velocity [m/s], B(i) IMU bias (accel, gyro), Z(i) barometer bias [m].
+velocity [m/s], B(i) IMU bias (accel, gyro); sensor plug-ins add nuisance
+blocks with their own letters (:class:`vgnav.sensors.base.StateBlock`, e.g. the
+barometer bias ``z``) and build their own factors in their modules.
 """
 
 from __future__ import annotations
@@ -16,10 +18,9 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, V, X, Z
+from gtsam.symbol_shorthand import B, V, X
 
 from vgnav.estimation.measurements import (
-    BaroAltitude,
     LandmarkPoseFix,
     PositionFix,
     RelativePose,
@@ -27,16 +28,27 @@ from vgnav.estimation.measurements import (
     WorldVelocity,
 )
 from vgnav.flight import ImuNoise
+from vgnav.sensors.base import StateBlock, StateKeys
 
 GRAVITY = 9.80665  # [m/s^2], world ENU: gravity is (0, 0, -GRAVITY)
 
-#: Tangent dimension of each key type.
-KEY_DIMS = {"x": 6, "v": 3, "b": 6, "z": 1}
+#: Tangent dimension of each core key type (nuisance blocks carry their own ``dim``).
+KEY_DIMS = {"x": 6, "v": 3, "b": 6}
 
 
-def key_dim(key: int) -> int:
+def key_dim(key: int, blocks: tuple[StateBlock, ...] = ()) -> int:
     """Tangent dimension of a vgnav key (by its symbol character)."""
-    return KEY_DIMS[chr(gtsam.Symbol(key).chr())]
+    c = chr(gtsam.Symbol(key).chr())
+    if c in KEY_DIMS:
+        return KEY_DIMS[c]
+    for b in blocks:
+        if b.letter == c:
+            return b.dim
+    from vgnav.sensors import known_blocks
+    for b in known_blocks():
+        if b.letter == c:
+            return b.dim
+    raise KeyError(f"unknown key type {c!r}")
 
 
 @dataclass(frozen=True)
@@ -86,12 +98,6 @@ def imu_factor(i: int, j: int, pim: gtsam.PreintegratedCombinedMeasurements) -> 
     return gtsam.CombinedImuFactor(X(i), V(i), X(j), V(j), B(i), B(j), pim)
 
 
-def baro_bias_between(i: int, j: int, dt: float, sigma_rw: float) -> gtsam.BetweenFactorDouble:
-    """Random walk of the barometer bias between states i and j (sigma_rw [m/sqrt(s)])."""
-    sigma = max(sigma_rw * np.sqrt(max(dt, 0.0)), 1e-6)
-    return gtsam.BetweenFactorDouble(Z(i), Z(j), 0.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma))
-
-
 def position_fix_factor(i: int, m: PositionFix, huber_k: float = 1.345) -> gtsam.NoiseModelFactor:
     """GPS-like factor on X(i); lever arm in the body frame if given; optional Huber kernel."""
     model: gtsam.noiseModel.Base = gtsam.noiseModel.Gaussian.Covariance(np.array(m.cov))
@@ -100,20 +106,6 @@ def position_fix_factor(i: int, m: PositionFix, huber_k: float = 1.345) -> gtsam
     if m.lever_arm_body is not None:
         return gtsam.GPSFactorArm(X(i), np.array(m.p_world), np.array(m.lever_arm_body), model)
     return gtsam.GPSFactor(X(i), np.array(m.p_world), model)
-
-
-# GTSAM's BarometricFactor takes a pressure [kPa] and converts it to a height
-# with a standard-atmosphere formula; we hand it the pressure that maps exactly
-# to our altitude, so its C++ implementation (with bias key) can be used.
-def altitude_to_kpa(h: float) -> float:
-    """Inverse of ``gtsam.BarometricFactor.heightOut``: pressure [kPa] for height h [m]."""
-    return 101.29 * ((288.14 - 0.00649 * h) / 288.08) ** 5.256
-
-
-def baro_factor(i: int, m: BaroAltitude) -> gtsam.BarometricFactor:
-    """Altitude of X(i) plus barometer bias Z(i) equals the measured altitude."""
-    return gtsam.BarometricFactor(X(i), Z(i), altitude_to_kpa(m.altitude),
-                                  gtsam.noiseModel.Isotropic.Sigma(1, m.sigma))
 
 
 def landmark_pose_factor(i: int, m: LandmarkPoseFix) -> gtsam.PriorFactorPose3:
@@ -191,25 +183,17 @@ def world_velocity_factor(i: int, m: WorldVelocity) -> gtsam.CustomFactor:
 
 
 def unary_factor(i: int, m) -> gtsam.NonlinearFactor:
-    """Factor for a single-state measurement attached to state i."""
-    if isinstance(m, PositionFix):
-        return position_fix_factor(i, m)
-    if isinstance(m, BaroAltitude):
-        return baro_factor(i, m)
-    if isinstance(m, LandmarkPoseFix):
-        return landmark_pose_factor(i, m)
-    if isinstance(m, WorldVelocity):
-        return world_velocity_factor(i, m)
-    raise TypeError(f"not a unary measurement: {type(m).__name__}")
+    """Factor for a single-state measurement attached to state i (its own ``factor``)."""
+    if hasattr(m, "t_from") or not callable(getattr(m, "factor", None)):
+        raise TypeError(f"not a unary measurement: {type(m).__name__}")
+    return m.factor(StateKeys(i))
 
 
 def binary_factor(i: int, j: int, m) -> gtsam.NonlinearFactor:
     """Factor for a two-state measurement between states i (earlier) and j."""
-    if isinstance(m, RelativePose):
-        return relative_pose_factor(i, j, m)
-    if isinstance(m, WorldDisplacement):
-        return world_displacement_factor(i, j, m)
-    raise TypeError(f"not a binary measurement: {type(m).__name__}")
+    if not hasattr(m, "t_from") or not callable(getattr(m, "factor", None)):
+        raise TypeError(f"not a binary measurement: {type(m).__name__}")
+    return m.factor(StateKeys(i), StateKeys(j))
 
 
 @dataclass(frozen=True)
@@ -223,7 +207,9 @@ class StatePrior:
         sigma_pos: position sigma per axis [m].
         sigma_vel: velocity sigma [m/s].
         sigma_accel_bias, sigma_gyro_bias: initial bias sigmas [m/s^2], [rad/s].
-        baro_bias, sigma_baro_bias: initial barometer bias and sigma [m].
+
+    Nuisance blocks (the barometer bias, ...) take their priors from their
+    :class:`~vgnav.sensors.base.StateBlock`.
     """
 
     world_T_body: np.ndarray
@@ -233,12 +219,10 @@ class StatePrior:
     sigma_vel: float = 1.0
     sigma_accel_bias: float = 0.1
     sigma_gyro_bias: float = 0.01
-    baro_bias: float = 0.0
-    sigma_baro_bias: float = 2.0
 
 
-def prior_factors(i: int, prior: StatePrior, with_baro: bool) -> gtsam.NonlinearFactorGraph:
-    """Priors on X(i), V(i), B(i) (and Z(i) with a barometer)."""
+def prior_factors(i: int, prior: StatePrior, blocks: tuple[StateBlock, ...] = ()) -> gtsam.NonlinearFactorGraph:
+    """Priors on X(i), V(i), B(i) and on each nuisance block at state i."""
     g = gtsam.NonlinearFactorGraph()
     sig = np.r_[prior.sigma_rot, prior.sigma_pos]
     g.add(gtsam.PriorFactorPose3(X(i), gtsam.Pose3(prior.world_T_body), gtsam.noiseModel.Diagonal.Sigmas(sig)))
@@ -246,6 +230,6 @@ def prior_factors(i: int, prior: StatePrior, with_baro: bool) -> gtsam.Nonlinear
                                   gtsam.noiseModel.Isotropic.Sigma(3, prior.sigma_vel)))
     bsig = np.r_[[prior.sigma_accel_bias] * 3, [prior.sigma_gyro_bias] * 3]
     g.add(gtsam.PriorFactorConstantBias(B(i), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bsig)))
-    if with_baro:
-        g.add(gtsam.PriorFactorDouble(Z(i), prior.baro_bias, gtsam.noiseModel.Isotropic.Sigma(1, prior.sigma_baro_bias)))
+    for b in blocks:
+        g.add(b.prior_factor(i))
     return g

@@ -28,6 +28,7 @@ from scipy.linalg import solve_triangular
 from vgnav.estimation.backends import position_covariance_world, read_state
 from vgnav.estimation.factors import key_dim
 from vgnav.estimation.timeline import GraphUpdate, StateEstimate
+from vgnav.sensors.base import StateBlock
 from gtsam.symbol_shorthand import X
 
 
@@ -50,14 +51,18 @@ class FilterConfig:
 class MarginalizingFilter:
     """Square-root-information EKF over arbitrary GTSAM keys.
 
-    ``dim_of(key)`` gives each key's tangent dimension. The state is the mean
+    ``dim_of(key)`` gives each key's tangent dimension (None: vgnav's keys, the core
+    ones plus the run's nuisance ``blocks``). The state is the mean
     (``values``) and an upper-triangular ``R`` with ``R^T R`` = information,
     columns ordered as ``keys``.
     """
 
-    def __init__(self, cfg: FilterConfig = FilterConfig(), dim_of=key_dim) -> None:
+    def __init__(self, cfg: FilterConfig = FilterConfig(), dim_of=None,
+                 blocks: tuple[StateBlock, ...] = ()) -> None:
         self.cfg = cfg
-        self.dim_of = dim_of
+        self.blocks = tuple(blocks)
+        self._vgnav_keys = dim_of is None or dim_of is key_dim
+        self.dim_of = (lambda k: key_dim(k, self.blocks)) if self._vgnav_keys else dim_of
         self.keys: list[int] = []
         self.key_time: dict[int, float] = {}
         self.values = gtsam.Values()
@@ -135,8 +140,8 @@ class MarginalizingFilter:
             c += dims[k]
         for k in marg:
             sym = gtsam.Symbol(k)
-            if self.dim_of is key_dim and chr(sym.chr()) == "x":
-                self._cache[sym.index()] = read_state(post, sym.index())
+            if self._vgnav_keys and chr(sym.chr()) == "x":
+                self._cache[sym.index()] = read_state(post, sym.index(), self.blocks)
                 if self.cfg.keep_marginal_covariances:
                     o = poffs[k]
                     E = np.zeros((n, 6))
@@ -173,7 +178,7 @@ class MarginalizingFilter:
     def estimate(self, i: int) -> StateEstimate:
         """Current mean of state i (its value when it left the window, once marginalised)."""
         if self.values.exists(X(i)):
-            return read_state(self.values, i)
+            return read_state(self.values, i, self.blocks)
         if i in self._cache:
             return self._cache[i]
         raise KeyError(f"state {i} is unknown to the filter")

@@ -5,51 +5,26 @@ flight's first IMU stamp, divided by 1e9). Frames: world ENU, body FLU.
 Covariances are in the units of the value. ``arrival`` is when the estimator
 may first use a measurement (>= capture time ``t``); ``None`` means at once.
 
-Every measurement here becomes GTSAM factors in exactly one place:
+These are the core measurements (fixes, landmark poses, visual odometry, flow).
+Each implements the plug-in protocol of :mod:`vgnav.sensors.base`
+(``blocks``, ``attach``, ``factor(keys)``), exactly as a sensor plug-in's own
+measurement does (e.g. :class:`vgnav.sensors.baro.BaroAltitude`), so the driver
+and back-ends handle every measurement alike; their factors are built in
 :mod:`vgnav.estimation.factors`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
-
-def _vec(x: np.ndarray, n: int, name: str) -> np.ndarray:
-    a = np.asarray(x, dtype=float).reshape(-1)
-    if a.shape != (n,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be {n} finite numbers, got {x!r}")
-    a.setflags(write=False)
-    return a
-
-
-def _cov(c: np.ndarray, n: int, name: str) -> np.ndarray:
-    m = np.asarray(c, dtype=float)
-    if m.shape == (n,):
-        m = np.diag(m)
-    if m.shape != (n, n) or not np.all(np.isfinite(m)):
-        raise ValueError(f"{name} must be a finite {n}x{n} covariance")
-    if not np.allclose(m, m.T, atol=1e-12 * max(1.0, float(np.abs(m).max()))):
-        raise ValueError(f"{name} must be symmetric")
-    if np.linalg.eigvalsh(m).min() <= 0:
-        raise ValueError(f"{name} must be positive definite")
-    m = m.copy()
-    m.setflags(write=False)
-    return m
-
-
-def _rigid(T: np.ndarray, name: str) -> np.ndarray:
-    m = np.asarray(T, dtype=float)
-    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
-        raise ValueError(f"{name} must be a finite 4x4 matrix")
-    R = m[:3, :3]
-    if (not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0
-            or not np.allclose(m[3], [0, 0, 0, 1])):
-        raise ValueError(f"{name} must be a rigid transform (orthonormal R, det +1, last row 0 0 0 1)")
-    m = m.copy()
-    m.setflags(write=False)
-    return m
+from vgnav.sensors.base import Attach, StateBlock, StateKeys, is_binary
+from vgnav.validate import check_time as _check_time
+from vgnav.validate import covariance as _cov
+from vgnav.validate import finite_vector as _vec
+from vgnav.validate import rigid_transform as _rigid
 
 
 def _check_axes(axes: tuple[int, ...]) -> int:
@@ -75,13 +50,6 @@ class _Interval:
         _check_time(self.t_to, self.arrival)
         if not self.t_from < self.t_to:
             raise ValueError(f"{type(self).__name__} needs t_from < t_to")
-
-
-def _check_time(t: float, arrival: float | None) -> None:
-    if not np.isfinite(t):
-        raise ValueError("measurement time must be finite")
-    if arrival is not None and arrival < t - 1e-12:
-        raise ValueError(f"arrival {arrival} precedes capture {t}")
 
 
 @dataclass(frozen=True)
@@ -124,6 +92,9 @@ class PositionFix:
     lever_arm_body: np.ndarray | None = None
     robust: bool = False
 
+    blocks: ClassVar[tuple[StateBlock, ...]] = ()
+    attach: ClassVar[Attach] = Attach.CAPTURE
+
     def __post_init__(self) -> None:
         _check_time(self.t, self.arrival)
         object.__setattr__(self, "p_world", _vec(self.p_world, 3, "p_world"))
@@ -131,26 +102,10 @@ class PositionFix:
         if self.lever_arm_body is not None:
             object.__setattr__(self, "lever_arm_body", _vec(self.lever_arm_body, 3, "lever_arm_body"))
 
-
-@dataclass(frozen=True)
-class BaroAltitude:
-    """Barometric altitude: body height above the origin's ellipsoidal height [m].
-
-    Attributes:
-        t: capture time [s].
-        altitude: measured height [m] (includes the sensor's slow drift, estimated as a bias).
-        sigma: white-noise standard deviation [m].
-    """
-
-    t: float
-    altitude: float
-    sigma: float
-    arrival: float | None = None
-
-    def __post_init__(self) -> None:
-        _check_time(self.t, self.arrival)
-        if not (np.isfinite(self.altitude) and np.isfinite(self.sigma) and self.sigma > 0):
-            raise ValueError("baro altitude and sigma must be finite, sigma > 0")
+    def factor(self, keys: StateKeys) -> Any:
+        """The GTSAM factor on the state with ``keys``."""
+        from vgnav.estimation import factors as F
+        return F.position_fix_factor(keys.i, self)
 
 
 @dataclass(frozen=True)
@@ -171,10 +126,18 @@ class LandmarkPoseFix:
     arrival: float | None = None
     robust: bool = False
 
+    blocks: ClassVar[tuple[StateBlock, ...]] = ()
+    attach: ClassVar[Attach] = Attach.CAPTURE
+
     def __post_init__(self) -> None:
         _check_time(self.t, self.arrival)
         object.__setattr__(self, "world_T_body", _rigid(self.world_T_body, "world_T_body"))
         object.__setattr__(self, "cov", _cov(self.cov, 6, "cov"))
+
+    def factor(self, keys: StateKeys) -> Any:
+        """The GTSAM factor on the state with ``keys``."""
+        from vgnav.estimation import factors as F
+        return F.landmark_pose_factor(keys.i, self)
 
 
 @dataclass(frozen=True)
@@ -196,10 +159,17 @@ class RelativePose(_Interval):
     arrival: float | None = None
     robust: bool = False
 
+    blocks: ClassVar[tuple[StateBlock, ...]] = ()
+
     def __post_init__(self) -> None:
         self._check_interval()
         object.__setattr__(self, "from_T_to", _rigid(self.from_T_to, "from_T_to"))
         object.__setattr__(self, "cov", _cov(self.cov, 6, "cov"))
+
+    def factor(self, keys_from: StateKeys, keys_to: StateKeys) -> Any:
+        """The GTSAM factor between the states with ``keys_from`` (earlier) and ``keys_to``."""
+        from vgnav.estimation import factors as F
+        return F.relative_pose_factor(keys_from.i, keys_to.i, self)
 
 
 @dataclass(frozen=True)
@@ -223,11 +193,18 @@ class WorldDisplacement(_Interval):
     axes: tuple[int, ...] = (0, 1)
     arrival: float | None = None
 
+    blocks: ClassVar[tuple[StateBlock, ...]] = ()
+
     def __post_init__(self) -> None:
         self._check_interval()
         n = _check_axes(self.axes)
         object.__setattr__(self, "d_world", _vec(self.d_world, n, "d_world"))
         object.__setattr__(self, "cov", _cov(self.cov, n, "cov"))
+
+    def factor(self, keys_from: StateKeys, keys_to: StateKeys) -> Any:
+        """The GTSAM factor between the states with ``keys_from`` (earlier) and ``keys_to``."""
+        from vgnav.estimation import factors as F
+        return F.world_displacement_factor(keys_from.i, keys_to.i, self)
 
 
 @dataclass(frozen=True)
@@ -248,18 +225,31 @@ class WorldVelocity:
     axes: tuple[int, ...] = (0, 1)
     arrival: float | None = None
 
+    blocks: ClassVar[tuple[StateBlock, ...]] = ()
+    attach: ClassVar[Attach] = Attach.CAPTURE
+
     def __post_init__(self) -> None:
         _check_time(self.t, self.arrival)
         n = _check_axes(self.axes)
         object.__setattr__(self, "v_world", _vec(self.v_world, n, "v_world"))
         object.__setattr__(self, "cov", _cov(self.cov, n, "cov"))
 
+    def factor(self, keys: StateKeys) -> Any:
+        """The GTSAM factor on the state with ``keys``."""
+        from vgnav.estimation import factors as F
+        return F.world_velocity_factor(keys.i, self)
 
-#: Measurements attached to one state (at capture time ``t``).
-UnaryMeasurement = PositionFix | BaroAltitude | LandmarkPoseFix | WorldVelocity
-#: Measurements between two states.
+
+#: The core's measurements attached to one state (sensor plug-ins add their own types:
+#: anything implementing :class:`vgnav.sensors.base.UnaryModel`).
+UnaryMeasurement = PositionFix | LandmarkPoseFix | WorldVelocity
+#: The core's measurements between two states (:class:`vgnav.sensors.base.BinaryModel`).
 BinaryMeasurement = RelativePose | WorldDisplacement
-Measurement = ImuSample | UnaryMeasurement | BinaryMeasurement
+Measurement = Any  # ImuSample, or any unary / binary model
+
+__all__ = ["BinaryMeasurement", "ImuSample", "LandmarkPoseFix", "Measurement", "PositionFix",
+           "RelativePose", "UnaryMeasurement", "WorldDisplacement", "WorldVelocity", "arrival_time",
+           "is_binary"]
 
 
 def arrival_time(m: Measurement) -> float:

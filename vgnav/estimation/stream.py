@@ -6,13 +6,17 @@ Times become float seconds since the flight's first IMU stamp
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from vgnav.estimation.driver import MeasurementStream
-from vgnav.estimation.measurements import BaroAltitude, PositionFix
+from vgnav.estimation.measurements import PositionFix
 from vgnav.flight import Flight, ns_to_s
+from vgnav.sensors import PLUGINS
+from vgnav.sensors.base import StreamContext
 from vgnav.trajectory import Trajectory
 
 
@@ -24,16 +28,15 @@ class StreamOptions:
         use_fix: absolute position fixes (fix0).
         fix_until: use only fixes captured before this time [s since the first IMU
             sample] (GNSS denial from then on); None: all.
-        use_baro: barometer (baro0).
-        baro_sigma: barometer sigma when sensor.yaml gives none [m].
         robust_fixes: Huber kernel on fixes.
+        sensors: per plug-in sensor (by name) its options dataclass
+            (e.g. ``{"baro": BaroOptions(use=False)}``); a sensor not named uses its defaults.
     """
 
     use_fix: bool = True
     fix_until: float | None = None
-    use_baro: bool = True
-    baro_sigma: float = 0.5
     robust_fixes: bool = True
+    sensors: Mapping[str, Any] = field(default_factory=dict)
 
 
 def flight_stream(flight: Flight, opts: StreamOptions = StreamOptions()) -> MeasurementStream:
@@ -50,12 +53,10 @@ def flight_stream(flight: Flight, opts: StreamOptions = StreamOptions()) -> Meas
                 continue
             meas.append(PositionFix(t=float(tc[k]), p_world=fx.position[k], cov=np.asarray(fx.sigma[k]) ** 2,
                                     arrival=float(ta[k]), robust=opts.robust_fixes))
-    if opts.use_baro and flight.baro is not None:
-        b = flight.baro
-        sigma = b.sigma if b.sigma is not None else opts.baro_sigma
-        tb = ns_to_s(b.stamps_ns, t0)
-        meas += [BaroAltitude(t=float(tb[k]), altitude=float(b.altitude[k]), sigma=float(sigma))
-                 for k in range(tb.size)]
+    for plug in PLUGINS:
+        data = flight.sensor(plug.name)
+        if data is not None:
+            meas += plug.measurements(data, StreamContext(t0_ns=t0, options=opts.sensors.get(plug.name)))
     return MeasurementStream(imu_t=ns_to_s(imu.stamps_ns, t0), imu_gyro=imu.gyro, imu_accel=imu.accel,
                              measurements=tuple(meas))
 

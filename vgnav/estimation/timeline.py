@@ -24,9 +24,10 @@ from typing import Callable
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, V, X, Z
+from gtsam.symbol_shorthand import B, V, X
 
 from vgnav.estimation import factors as F
+from vgnav.sensors.base import StateBlock
 
 
 @dataclass(frozen=True)
@@ -38,14 +39,15 @@ class TimelineConfig:
         attach_tolerance: a measurement within this of a state attaches to it [s].
         split: insert states by splitting IMU factors (smoothers) or as ghosts (filter).
         horizon: measurements captured earlier than newest_state_time - horizon are rejected [s].
-        baro_bias_rw: barometer-bias random walk [m/sqrt(s)]; None = no barometer states.
+        blocks: nuisance-state blocks carried by every state (prior on the first state,
+            random walk between consecutive states), e.g. the barometer bias.
     """
 
     keyframe_rate_hz: float = 5.0
     attach_tolerance: float = 2e-3
     split: bool = True
     horizon: float = 5.0
-    baro_bias_rw: float | None = None
+    blocks: tuple[StateBlock, ...] = ()
 
 
 @dataclass
@@ -82,11 +84,20 @@ class GraphUpdate:
 
 @dataclass(frozen=True)
 class StateEstimate:
-    """Estimate of one state: NavState (pose + world velocity), IMU bias, baro bias."""
+    """Estimate of one state: NavState (pose + world velocity), IMU bias, nuisance blocks.
+
+    ``nuisance`` maps a block letter to its value (float or vector); a block absent
+    from it takes the block's prior mean.
+    """
 
     nav: gtsam.NavState
     bias: gtsam.imuBias.ConstantBias
-    baro_bias: float = 0.0
+    nuisance: dict = field(default_factory=dict)
+
+    def block_value(self, block: StateBlock):
+        """This state's value of ``block`` (its prior mean when unknown)."""
+        v = self.nuisance.get(block.letter)
+        return block.zero_value() if v is None else v
 
 
 #: Callback giving the backend's current estimate of a state index.
@@ -108,7 +119,7 @@ class StateTimeline:
         self.ghosts: dict[int, float] = {}
         self._next_index = 0
         self._next_handle = 0
-        self._imu_handle: dict[tuple[int, int], list[int]] = {}  # (a, b) -> handles of IMU (+baro) factors
+        self._imu_handle: dict[tuple[int, int], list[int]] = {}  # (a, b) -> handles of IMU (+ block) factors
         self.next_keyframe: float | None = None
         self._t_start = 0.0
         self._n_keyframe = 0  # keyframe k is at t_start + k / rate (no accumulated rounding)
@@ -180,12 +191,12 @@ class StateTimeline:
         return h
 
     def _link(self, upd: GraphUpdate, a: int, b: int, est_a: StateEstimate) -> gtsam.NavState:
-        """IMU (+ baro-bias) factors a->b; returns the IMU prediction of b."""
+        """IMU (+ nuisance random-walk) factors a->b; returns the IMU prediction of b."""
         ta, tb = self.state_time[a], self.state_time[b]
         pim = self.preintegrate(ta, tb, est_a.bias)
         hs = [self.add_factor(upd, F.imu_factor(a, b, pim))]
-        if self.cfg.baro_bias_rw is not None:
-            hs.append(self.add_factor(upd, F.baro_bias_between(a, b, tb - ta, self.cfg.baro_bias_rw)))
+        for blk in self.cfg.blocks:
+            hs.append(self.add_factor(upd, blk.between_factor(a, b, tb - ta)))
         self._imu_handle[(a, b)] = hs
         return pim.predict(est_a.nav, est_a.bias)
 
@@ -195,9 +206,9 @@ class StateTimeline:
         upd.values.insert(V(i), nav.velocity())
         upd.values.insert(B(i), est.bias)
         keys = [X(i), V(i), B(i)]
-        if self.cfg.baro_bias_rw is not None:
-            upd.values.insert(Z(i), est.baro_bias)
-            keys.append(Z(i))
+        for blk in self.cfg.blocks:
+            upd.values.insert(blk.key(i), blk.to_gtsam(est.block_value(blk)))
+            keys.append(blk.key(i))
         for k in keys:
             upd.timestamps[k] = t
         upd.new_states.append(i)
@@ -211,10 +222,10 @@ class StateTimeline:
         self.state_time[i] = t
         self.times.append(t)
         self.chain.append(i)
-        for f in prior_graph_factors(i, prior, self.cfg.baro_bias_rw is not None):
+        for f in prior_graph_factors(i, prior, self.cfg.blocks):
             self.add_factor(upd, f)
         nav = gtsam.NavState(gtsam.Pose3(prior.world_T_body), np.asarray(prior.v_world, float))
-        self._insert_values(upd, i, nav, StateEstimate(nav, gtsam.imuBias.ConstantBias(), prior.baro_bias))
+        self._insert_values(upd, i, nav, StateEstimate(nav, gtsam.imuBias.ConstantBias()))
         dt = 1.0 / self.cfg.keyframe_rate_hz
         self._t_start, self._n_keyframe = t, 1
         self.next_keyframe = t + dt
@@ -249,7 +260,7 @@ class StateTimeline:
                 i, u = self._append(t, est)
                 predicted[i] = StateEstimate(gtsam.NavState(u.values.atPose3(X(i)), u.values.atVector(V(i))),
                                              u.values.atConstantBias(B(i)),
-                                             u.values.atDouble(Z(i)) if u.values.exists(Z(i)) else 0.0)
+                                             {blk.letter: blk.read(u.values, i) for blk in self.cfg.blocks})
                 upd.merge(u)
             self._n_keyframe += 1
             self.next_keyframe = self._t_start + self._n_keyframe * dt
@@ -310,7 +321,8 @@ class StateTimeline:
         return i, upd
 
 
-def prior_graph_factors(i: int, prior: F.StatePrior, with_baro: bool) -> list[gtsam.NonlinearFactor]:
+def prior_graph_factors(i: int, prior: F.StatePrior, blocks: tuple[StateBlock, ...] = ()
+                        ) -> list[gtsam.NonlinearFactor]:
     """The prior factors of the first state as a list."""
-    g = F.prior_factors(i, prior, with_baro)
+    g = F.prior_factors(i, prior, blocks)
     return [g.at(k) for k in range(g.size())]

@@ -5,7 +5,7 @@ Layout (see docs/flight-format.md)::
     FLIGHT/flight.yaml                          optional: name, origin, extra keys
     FLIGHT/mav0/imu0/{data.csv, sensor.yaml}    required
     FLIGHT/mav0/cam0/{data.csv, sensor.yaml, data/*.png}
-    FLIGHT/mav0/baro0/data.csv [+ sensor.yaml]
+    FLIGHT/mav0/<sensor>/data.csv [+ sensor.yaml]  each registered plug-in (vgnav.sensors), e.g. baro0
     FLIGHT/mav0/fix0/data.csv
     FLIGHT/mav0/state_groundtruth_estimate0/data.csv
     FLIGHT/landmarks.csv
@@ -24,19 +24,18 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from vgnav.errors import FormatError, VgnavError
-from vgnav.flight import (BaroData, CameraData, CameraInfo, FixData, Flight, GroundTruth, ImuData,
+from vgnav.flight import (CameraData, CameraInfo, FixData, Flight, GroundTruth, ImuData,
                           Landmarks)
 from vgnav.io.csvio import (Column, Kind, StampOrder, Table, check_not_before, check_positive,
                             check_range, check_unique, read_table)
-from vgnav.io.sensor_yaml import (read_baro_yaml, read_camera_yaml, read_flight_yaml,
-                                  read_imu_yaml)
+from vgnav.io.sensor_yaml import read_camera_yaml, read_flight_yaml, read_imu_yaml
+from vgnav.sensors import PLUGINS
 
 # Relative paths inside a flight directory.
 FLIGHT_YAML = "flight.yaml"
 LANDMARKS_CSV = "landmarks.csv"
 IMU_DIR = "mav0/imu0"
 CAM_DIR = "mav0/cam0"
-BARO_DIR = "mav0/baro0"
 FIX_DIR = "mav0/fix0"
 GT_DIR = "mav0/state_groundtruth_estimate0"
 
@@ -51,7 +50,6 @@ IMU_COLUMNS = (Column("timestamp [ns]", _S),
                Column("a_RS_S_x [m s^-2]"), Column("a_RS_S_y [m s^-2]"),
                Column("a_RS_S_z [m s^-2]"))
 CAM_COLUMNS = (Column("timestamp [ns]", _S), Column("filename", _T))
-BARO_COLUMNS = (Column("timestamp [ns]", _S), Column("altitude [m]"))
 FIX_COLUMNS = (Column("timestamp [ns]", _S), Column("arrival_timestamp [ns]", _S),
                Column("p_x [m]"), Column("p_y [m]"), Column("p_z [m]"),
                Column("sigma_x [m]"), Column("sigma_y [m]"), Column("sigma_z [m]"))
@@ -104,13 +102,6 @@ def read_camera_csv(path: str | Path) -> tuple[np.ndarray, tuple[str, ...], np.n
             raise FormatError(t.path, f"file name '{name}' must be relative to cam0/data "
                                       "(no absolute path, no '..')", line=line, field="filename")
     return t.stamps[:, 0].copy(), names, t.lines
-
-
-def read_baro_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """``baro0/data.csv``: ``(stamps_ns (N,) int64, altitude (N,) [m] above the origin's
-    ellipsoidal height)``; stamps strictly increasing."""
-    t = _table(path, BARO_COLUMNS)
-    return t.stamps[:, 0].copy(), t.values[:, 0].copy()
 
 
 def read_fix_csv(path: str | Path) -> FixData:
@@ -221,16 +212,6 @@ def check_camera_images(csv_path: str | Path, image_dir: str | Path, names: tupl
                                         "exist", line=int(line), field="filename")
 
 
-def read_baro(sensor_dir: str | Path) -> BaroData:
-    """``mav0/baro0``: data.csv and the optional sensor.yaml (rate_hz, noise_std)."""
-    d = Path(sensor_dir)
-    stamps, alt = read_baro_csv(d / "data.csv")
-    rate = sigma = None
-    if (d / "sensor.yaml").is_file():
-        rate, sigma = read_baro_yaml(d / "sensor.yaml")
-    return BaroData(stamps_ns=stamps, altitude=alt, sigma=sigma, rate_hz=rate)
-
-
 # ------------------------------------------------------------------ the flight
 
 
@@ -269,12 +250,26 @@ def read_flight(path: str | Path, *, check_images: bool = True) -> Flight:
     cam0 = None
     if (root / CAM_DIR).is_dir():
         cam0 = read_camera(root / CAM_DIR, check_images=check_images)
-    baro = read_baro(root / BARO_DIR) if (root / BARO_DIR / "data.csv").is_file() else None
+    sensors = read_plugin_sensors(root)
     fix = read_fix_csv(root / FIX_DIR / "data.csv") if (root / FIX_DIR / "data.csv").is_file() \
         else None
     gt = (read_groundtruth_csv(root / GT_DIR / "data.csv")
           if (root / GT_DIR / "data.csv").is_file() else None)
     landmarks = (read_landmarks_csv(root / LANDMARKS_CSV)
                  if (root / LANDMARKS_CSV).is_file() else None)
-    return Flight(name=name, imu=imu, origin=origin, cam0=cam0, baro=baro, fix=fix,
-                  groundtruth=gt, landmarks=landmarks, path=root, extra=extra)
+    return Flight(name=name, imu=imu, origin=origin, cam0=cam0, fix=fix,
+                  groundtruth=gt, landmarks=landmarks, path=root, extra=extra, sensors=sensors)
+
+
+def read_plugin_sensors(root: str | Path) -> dict:
+    """Data of every registered plug-in sensor whose ``mav0/<folder>/data.csv`` exists.
+
+    Returns:
+        ``{plugin name: data}`` (:mod:`vgnav.sensors`); absent sensors have no entry.
+    """
+    out = {}
+    for p in PLUGINS:
+        folder = Path(root) / "mav0" / p.folder
+        if (folder / "data.csv").exists() or (folder / "data.csv").is_symlink():
+            out[p.name] = p.read(folder)
+    return out

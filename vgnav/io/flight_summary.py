@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from vgnav.flight import NS_PER_S, Flight, GeodeticOrigin
+from vgnav.sensors import PLUGINS
 
 #: An interval longer than this many median intervals counts as a gap.
 GAP_FACTOR = 2.0
@@ -24,7 +25,7 @@ class StreamSummary:
     """Statistics of one sensor stream.
 
     Attributes:
-        sensor: ``imu0``, ``cam0``, ``baro0``, ``fix0`` or ``groundtruth``.
+        sensor: ``imu0``, ``cam0``, a plug-in sensor's folder (``baro0``, ...), ``fix0`` or ``groundtruth``.
         count: number of samples.
         start_s, end_s: first / last stamp relative to the first IMU stamp [s].
         span_s: ``end_s - start_s`` [s].
@@ -117,8 +118,11 @@ def summarize(flight: Flight) -> FlightSummary:
     streams = [_stream("imu0", flight.imu.stamps_ns, t0, float(flight.imu.rate_hz))]
     if flight.cam0 is not None:
         streams.append(_stream("cam0", flight.cam0.stamps_ns, t0, float(flight.cam0.info.rate_hz)))
-    if flight.baro is not None:
-        streams.append(_stream("baro0", flight.baro.stamps_ns, t0, flight.baro.rate_hz))
+    for plug in PLUGINS:
+        data = flight.sensor(plug.name)
+        if data is not None:
+            info = plug.summary(data)
+            streams.append(_stream(plug.folder, info.stamps_ns, t0, info.rate_hz, **info.extra))
     if flight.fix is not None:
         delay = (np.asarray(flight.fix.arrival_ns, dtype=np.int64)
                  - np.asarray(flight.fix.stamps_ns, dtype=np.int64)).astype(float) / NS_PER_S

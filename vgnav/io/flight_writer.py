@@ -21,36 +21,23 @@ from pathlib import Path
 import numpy as np
 
 from vgnav.errors import FormatError, VgnavError
-from vgnav.flight import BaroData, CameraData, FixData, Flight, GroundTruth, ImuData, Landmarks
+from vgnav.flight import CameraData, FixData, Flight, GroundTruth, ImuData, Landmarks
 from vgnav.io import flight_reader as fr
 from vgnav.io.atomic import atomic_path, replace_dir
 from vgnav.io.csvio import Kind, write_table
-from vgnav.io.sensor_yaml import (baro_yaml_text, camera_yaml_text, flight_yaml_text,
-                                  imu_yaml_text)
+from vgnav.io.sensor_yaml import camera_yaml_text, flight_yaml_text, imu_yaml_text
+from vgnav.sensors import PLUGINS
+from vgnav.validate import check_shape as _shape
+from vgnav.validate import same_length as _same_n
 
 _S, _F, _T = Kind.STAMP, Kind.FLOAT, Kind.TEXT
 
 #: Header lines as written (EuRoC's exact headers where EuRoC has the file).
 IMU_HEADER = "#" + ",".join(c.name for c in fr.IMU_COLUMNS)
 CAM_HEADER = "#" + ",".join(c.name for c in fr.CAM_COLUMNS)
-BARO_HEADER = "#" + ",".join(c.name for c in fr.BARO_COLUMNS)
 FIX_HEADER = "#" + ",".join(c.name for c in fr.FIX_COLUMNS)
 GT_HEADER = "#" + ", ".join(c.name for c in fr.GT_COLUMNS)
 LANDMARK_HEADER = ",".join(c.name for c in fr.LANDMARK_COLUMNS)
-
-
-def _shape(name: str, a: np.ndarray, shape: tuple) -> np.ndarray:
-    a = np.asarray(a)
-    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name} must have shape {want}, got {a.shape}")
-    return a
-
-
-def _same_n(what: str, *arrays: np.ndarray) -> None:
-    n = {int(np.asarray(a).shape[0]) for a in arrays}
-    if len(n) != 1:
-        raise ValueError(f"{what}: arrays have different lengths {sorted(n)}")
 
 
 def _write_imu(d: Path, imu: ImuData) -> None:
@@ -87,16 +74,6 @@ def _write_camera(d: Path, cam: CameraData, image_writer: Callable[[Path], None]
             dst = data_dir / n
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst)
-
-
-def _write_baro(d: Path, baro: BaroData) -> None:
-    s = _shape("baro.stamps_ns", baro.stamps_ns, (None,))
-    alt = _shape("baro.altitude", baro.altitude, (None,))
-    _same_n("baro", s, alt)
-    d.mkdir(parents=True)
-    write_table(d / "data.csv", BARO_HEADER, [(_S, s), (_F, alt)])
-    if baro.sigma is not None or baro.rate_hz is not None:
-        (d / "sensor.yaml").write_text(baro_yaml_text(baro.rate_hz, baro.sigma), encoding="utf-8")
 
 
 def _write_fix(d: Path, fix: FixData) -> None:
@@ -212,8 +189,7 @@ def write_flight(flight: Flight, out_dir: str | Path, *, overwrite: bool = False
         _write_imu(tmp / fr.IMU_DIR, flight.imu)
         if flight.cam0 is not None:
             _write_camera(tmp / fr.CAM_DIR, flight.cam0, image_writer)
-        if flight.baro is not None:
-            _write_baro(tmp / fr.BARO_DIR, flight.baro)
+        _write_plugin_sensors(tmp, flight)
         if flight.fix is not None:
             _write_fix(tmp / fr.FIX_DIR, flight.fix)
         if flight.groundtruth is not None:
@@ -226,6 +202,16 @@ def write_flight(flight: Flight, out_dir: str | Path, *, overwrite: bool = False
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+def _write_plugin_sensors(root: Path, flight: Flight) -> None:
+    """Each plug-in sensor's data into ``mav0/<folder>`` (an unregistered name is an error)."""
+    known = {p.name: p for p in PLUGINS}
+    for name, data in flight.sensors.items():
+        if name not in known:
+            raise ValueError(f"Flight.sensors[{name!r}]: no registered sensor plug-in of that name "
+                             f"(registered: {', '.join(known)})")
+        known[name].write(root / "mav0" / known[name].folder, data)
 
 
 def _has_images(flight: Flight) -> bool:

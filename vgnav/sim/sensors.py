@@ -1,13 +1,7 @@
-"""Simulated barometer and absolute position fixes (pure functions of truth + a generator).
+"""Simulated absolute position fixes (pure functions of truth + a generator).
 
-Barometer: altitude above the origin's ellipsoidal height (the
-:class:`vgnav.flight.BaroData` convention; computed from the true ENU position
-through pyproj, so it differs from ENU ``z`` by earth curvature, ~d^2 / 2R:
-3 cm at 600 m from the origin) plus white noise plus a slow first-order
-Gauss-Markov drift, discretised exactly:
-
-    d_{k+1} = phi d_k + drift_sigma sqrt(1 - phi^2) n_k,  phi = exp(-dt / tau),
-    d_0 ~ N(0, drift_sigma^2)
+The barometer's model lives with the barometer plug-in (:mod:`vgnav.sensors.baro`:
+``BaroParams``, ``baro_altitude``, ``simulate_baro_noise``); they are re-exported here.
 
 Fixes: true body position at capture times k / rate plus per-axis Gaussian noise
 (``sigma_h`` on east/north, ``sigma_v`` on up); with probability
@@ -26,40 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from vgnav.errors import VgnavError
-from vgnav.flight import GeodeticOrigin
+from vgnav.sensors.baro import BaroParams, baro_altitude, simulate_baro_noise
 
 __all__ = ["BaroParams", "FixParams", "NOMINAL_SIGMA_NOISE_FREE", "baro_altitude",
            "fix_capture_mask", "simulate_baro_noise", "simulate_fix_noise"]
 
 NOMINAL_SIGMA_NOISE_FREE = 0.01
-"""Sigma [m] written for the exact baro and fixes of a ``--noise-free`` flight."""
-
-
-@dataclass(frozen=True)
-class BaroParams:
-    """Barometer model.
-
-    Attributes:
-        rate_hz: sample rate [Hz].
-        sigma: white noise std [m].
-        drift_sigma: stationary std of the Gauss-Markov drift [m].
-        drift_tau: drift correlation time [s].
-    """
-
-    rate_hz: float = 20.0
-    sigma: float = 0.3
-    drift_sigma: float = 0.7
-    drift_tau: float = 300.0
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
-            raise VgnavError(f"baro rate must be a positive number of Hz, got {self.rate_hz}")
-        if not (math.isfinite(self.sigma) and self.sigma > 0.0):
-            raise VgnavError(f"baro sigma must be positive [m], got {self.sigma}")
-        if not (math.isfinite(self.drift_sigma) and self.drift_sigma >= 0.0):
-            raise VgnavError(f"baro drift sigma must be >= 0 [m], got {self.drift_sigma}")
-        if not (math.isfinite(self.drift_tau) and self.drift_tau > 0.0):
-            raise VgnavError(f"baro drift tau must be positive [s], got {self.drift_tau}")
+"""Sigma [m] written for the exact fixes (and baro) of a ``--noise-free`` flight."""
 
 
 @dataclass(frozen=True)
@@ -102,33 +69,6 @@ class FixParams:
                 raise VgnavError(f"fix outage {start}:{dur} must have start >= 0 and "
                                  "duration > 0 [s]")
         object.__setattr__(self, "outages", outages)
-
-
-def baro_altitude(p_W: np.ndarray, origin: GeodeticOrigin) -> np.ndarray:
-    """True height above the origin's ellipsoidal height [m] of ENU positions (N, 3)."""
-    from vgnav.geo import LocalFrame
-
-    frame = LocalFrame.from_origin(origin)
-    p = np.asarray(p_W, dtype=float).reshape(-1, 3)
-    _, _, alt = frame.to_geodetic(p[:, 0], p[:, 1], p[:, 2])
-    return np.asarray(alt, dtype=float).reshape(-1) - origin.alt
-
-
-def simulate_baro_noise(n: int, params: BaroParams, rng: np.random.Generator) -> np.ndarray:
-    """(n,) baro error [m]: Gauss-Markov drift (drawn first) plus white noise."""
-    dt = 1.0 / params.rate_hz
-    phi = math.exp(-dt / params.drift_tau)
-    drift = np.zeros(n)
-    if params.drift_sigma > 0.0 and n:
-        e = rng.standard_normal(n)
-        drift[0] = params.drift_sigma * e[0]
-        q = params.drift_sigma * math.sqrt(1.0 - phi * phi)
-        # d_k = phi^k d_0 + sum_j phi^(k-j) q e_j, evaluated with a stable recursion.
-        from scipy.signal import lfilter
-
-        drift[1:] = lfilter([q], [1.0, -phi], e[1:], zi=[phi * drift[0]])[0]
-    white = rng.standard_normal(n) * params.sigma
-    return drift + white
 
 
 def fix_capture_mask(offsets_ns: np.ndarray, duration_s: float, params: FixParams

@@ -4,7 +4,9 @@
 :class:`~vgnav.sim.truth.TruthTrajectory` of the scenario, then runs each sensor
 generator on it. A generator is any object with ``name``, ``sensor_id`` and
 ``generate(ctx, rng) -> dict`` returning the :class:`Flight` fields it fills
-(``{"baro": BaroData}``); each gets its own generator
+(``{"fix": FixData}``; a plug-in sensor fills ``{"sensors": {"baro": BaroData}}``
+through :class:`PluginGenerator`, which calls the plug-in's own simulator model);
+each gets its own generator
 ``np.random.default_rng(np.random.SeedSequence([seed, sensor_id]))``, so adding
 a sensor never changes another's noise. A camera plugs in the same way
 (``sensor_id`` :data:`CAMERA_SENSOR_ID`): it samples ``ctx.truth`` at its frame
@@ -24,26 +26,27 @@ import numpy as np
 
 from vgnav.errors import VgnavError
 from vgnav.flight import (
-    NS_PER_S, BaroData, FixData, Flight, GeodeticOrigin, GroundTruth, ImuData, ImuNoise,
+    NS_PER_S, FixData, Flight, GeodeticOrigin, GroundTruth, ImuData, ImuNoise,
 )
+from vgnav.sensors import PLUGINS
+from vgnav.sensors.base import SensorPlugin
 from vgnav.sim.imu import ImuSimParams, simulate_imu_measurements
 from vgnav.sim.scenarios import (
     Scenario, build_truth, default_duration, scenario_landmarks, scenario_origin,
 )
 from vgnav.sim.sensors import (
-    NOMINAL_SIGMA_NOISE_FREE, BaroParams, FixParams, baro_altitude, fix_capture_mask,
-    simulate_baro_noise, simulate_fix_noise,
+    NOMINAL_SIGMA_NOISE_FREE, BaroParams, FixParams, fix_capture_mask, simulate_fix_noise,
 )
 from vgnav.sim.truth import TruthTrajectory
 
 __all__ = [
     "BARO_SENSOR_ID", "CAMERA_SENSOR_ID", "SATMAP_SENSOR_ID", "DEFAULT_T0_NS", "FIX_SENSOR_ID", "IMU_SENSOR_ID",
-    "BaroGenerator", "FixGenerator", "ImuGenerator", "SensorGenerator", "SimConfig",
+    "FixGenerator", "ImuGenerator", "PluginGenerator", "SensorGenerator", "SimConfig",
     "SimContext", "default_sensors", "sensor_rng", "simulate",
 ]
 
 IMU_SENSOR_ID = 1
-BARO_SENSOR_ID = 2
+BARO_SENSOR_ID = 2  # = vgnav.sensors.baro.SIM_SENSOR_ID (plug-ins own their ids)
 FIX_SENSOR_ID = 3
 CAMERA_SENSOR_ID = 4
 SATMAP_SENSOR_ID = 5
@@ -195,23 +198,21 @@ class ImuGenerator:
 
 
 @dataclass(frozen=True)
-class BaroGenerator:
-    """Barometric altitude above the origin's ellipsoidal height."""
+class PluginGenerator:
+    """The simulator model of a sensor plug-in (:mod:`vgnav.sensors`): fills ``Flight.sensors[name]``."""
 
-    name: str = "baro"
-    sensor_id: int = BARO_SENSOR_ID
+    plugin: SensorPlugin
+
+    @property
+    def name(self) -> str:
+        return self.plugin.name
+
+    @property
+    def sensor_id(self) -> int:
+        return int(self.plugin.sim_sensor_id)
 
     def generate(self, ctx: SimContext, rng: np.random.Generator) -> dict[str, Any]:
-        params = ctx.config.baro
-        offsets = ctx.uniform_offsets_ns(params.rate_hz)
-        alt = baro_altitude(ctx.truth.sample(offsets / NS_PER_S).p_W, ctx.origin)
-        if ctx.config.noise_free:
-            sigma = NOMINAL_SIGMA_NOISE_FREE
-        else:
-            alt = alt + simulate_baro_noise(alt.shape[0], params, rng)
-            sigma = params.sigma
-        return {"baro": BaroData(stamps_ns=offsets + np.int64(ctx.t0_ns), altitude=alt,
-                                 sigma=float(sigma), rate_hz=float(params.rate_hz))}
+        return {"sensors": {self.plugin.name: self.plugin.simulate(ctx, rng)}}
 
 
 @dataclass(frozen=True)
@@ -241,8 +242,12 @@ class FixGenerator:
 
 
 def default_sensors() -> tuple[SensorGenerator, ...]:
-    """IMU (+ ground truth), barometer and fixes. A camera generator would be appended here."""
-    return (ImuGenerator(), BaroGenerator(), FixGenerator())
+    """IMU (+ ground truth), every plug-in sensor simulated by default (barometer, ...) and fixes.
+
+    A camera generator would be appended here."""
+    plugs = tuple(PluginGenerator(p) for p in PLUGINS
+                  if p.simulate is not None and p.sim_sensor_id is not None and p.simulate_by_default)
+    return (ImuGenerator(), *plugs, FixGenerator())
 
 
 def _describe(config: SimConfig) -> dict[str, Any]:
@@ -291,12 +296,15 @@ def simulate(config: SimConfig, sensors: Sequence[SensorGenerator] | None = None
     if progress is not None:
         progress(1, total)
     fields: dict[str, Any] = {}
+    plugin_data: dict[str, Any] = {}
     for i, gen in enumerate(gens):
-        produced = gen.generate(ctx, sensor_rng(config.seed, gen.sensor_id))
-        clash = set(produced) & set(fields)
+        produced = dict(gen.generate(ctx, sensor_rng(config.seed, gen.sensor_id)))
+        made = dict(produced.pop("sensors", {}))
+        clash = (set(produced) & set(fields)) | (set(made) & set(plugin_data))
         if clash:
             raise VgnavError(f"sensor {gen.name!r} fills {sorted(clash)} already filled")
         fields.update(produced)
+        plugin_data.update(made)
         if progress is not None:
             progress(2 + i, total)
     if "imu" not in fields:
@@ -307,5 +315,5 @@ def simulate(config: SimConfig, sensors: Sequence[SensorGenerator] | None = None
             described[gen.name] = gen.describe()
     return Flight(name=config.flight_name, origin=ctx.origin,
                   landmarks=scenario_landmarks(config.scenario),
-                  extra={"simulator": described}, **fields)
+                  extra={"simulator": described}, sensors=plugin_data, **fields)
 
