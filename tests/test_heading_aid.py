@@ -20,10 +20,6 @@ def _truth(n=2001):
     return Trajectory(t=t, p=p, q_wxyz=np.column_stack([q[:, 3], q[:, :3]])), yaw
 
 
-def _yaw_of(T):
-    return math.atan2(T[1, 0], T[0, 0])
-
-
 def test_compass_error_is_a_constant_bias_plus_white_noise():
     gt, _ = _truth()
     cfg = CompassConfig(rate_hz=1.0, sigma_deg=1.5, bias_sigma_deg=2.0)
@@ -31,24 +27,16 @@ def test_compass_error_is_a_constant_bias_plus_white_noise():
     assert len(fixes) == 2000 and fixes[0].t == 0.0 and fixes[1].t == 1.0
     g = gt.interpolate(np.array([f.t for f in fixes]))
     R = Rotation.from_quat(np.column_stack([g.q_wxyz[:, 1:], g.q_wxyz[:, :1]])).as_matrix()
-    err = np.degrees(np.array([np.angle(np.exp(1j * (_yaw_of(f.world_T_body) - math.atan2(Rk[1, 0], Rk[0, 0]))))
+    err = np.degrees(np.array([np.angle(np.exp(1j * (f.yaw - math.atan2(Rk[1, 0], Rk[0, 0]))))
                                for f, Rk in zip(fixes, R)]))
     # One bias for the flight (the same generator gives it first), then white noise of sigma_deg.
     bias = np.random.default_rng(4).normal(0.0, 2.0)
     assert np.mean(err) == pytest.approx(bias, abs=4 * 1.5 / math.sqrt(2000))
     assert np.std(err) == pytest.approx(1.5, rel=0.06)
     assert abs(np.corrcoef(err[:-1], err[1:])[0, 1]) < 0.1
-    # Only the heading moves: roll and pitch, and the position, are the truth's.
-    for f, Rk, pk in zip(fixes[::97], R[::97], g.p[::97]):
-        up_meas, up_true = f.world_T_body[:3, :3].T @ [0, 0, 1.0], Rk.T @ [0, 0, 1.0]
-        np.testing.assert_allclose(up_meas, up_true, atol=1e-12)
-        np.testing.assert_allclose(f.world_T_body[:3, 3], pk)
-    # Stated sigma about world up: the total of noise and bias; uninformative otherwise.
+    # Stated sigma: the total of noise and bias; a heading measures nothing else.
     f = fixes[10]
-    Rb = f.world_T_body[:3, :3]
-    cov_world = Rb @ f.cov[:3, :3] @ Rb.T
-    assert math.sqrt(cov_world[2, 2]) == pytest.approx(math.radians(2.5), rel=1e-9)
-    assert cov_world[0, 0] == pytest.approx(1.0) and f.cov[3, 3] == pytest.approx(1e10)
+    assert f.sigma == pytest.approx(math.radians(2.5), rel=1e-9)
     assert f.robust
 
 

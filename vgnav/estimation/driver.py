@@ -30,6 +30,7 @@ from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
 from vgnav.estimation.frontend import FrameFrontend, NavPrediction
 from vgnav.estimation.initialize import try_initialize
 from vgnav.estimation.measurements import (
+    HeadingFix,
     LandmarkPoseFix,
     PositionFix,
     arrival_time,
@@ -323,6 +324,7 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
     started = False
     fixes_seen: list[PositionFix] = []
     poses_seen: list[LandmarkPoseFix] = []
+    headings_seen: list[HeadingFix] = []  # cannot start the estimator, but are used once it has
     tl = run.timeline
 
     def feed_until(t_end: float) -> None:
@@ -375,6 +377,9 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
                 fixes_seen.append(m)
             elif isinstance(m, LandmarkPoseFix):
                 poses_seen.append(m)
+            elif isinstance(m, HeadingFix):
+                headings_seen.append(m)
+                continue
             else:
                 continue
             t_last = (fixes_seen or poses_seen)[-1].t
@@ -394,7 +399,7 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
             # the keyframes up to "now" exist (so none falls behind the horizon).
             # With anchor_first the prior is loose and the fix at t0 is added too.
             t_min = t0 - tl.cfg.attach_tolerance if cfg.init.anchor_first else t0 + tl.cfg.attach_tolerance
-            for f in sorted(fixes_seen + poses_seen, key=lambda f: f.t):
+            for f in sorted(fixes_seen + poses_seen + headings_seen, key=lambda f: f.t):
                 if f.t >= t_min and not run.attach(f):
                     run.pending.append(f)
             run.apply(tl.advance(run.estimate))

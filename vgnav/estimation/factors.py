@@ -21,6 +21,7 @@ import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
 from vgnav.estimation.measurements import (
+    HeadingFix,
     LandmarkPoseFix,
     PositionFix,
     RelativePose,
@@ -150,6 +151,43 @@ def world_velocity_residual(v_world: np.ndarray, axes: tuple[int, ...],
     """r = v[axes] - measured [m/s] and its Jacobian w.r.t. the velocity vector."""
     ax = list(axes)
     return np.asarray(v_world)[ax] - measured, np.eye(3)[ax, :]
+
+
+def wrap_angle(a: float) -> float:
+    """``a`` [rad] wrapped to (-pi, pi]."""
+    return float(np.pi - np.mod(np.pi - a, 2.0 * np.pi))
+
+
+def heading_residual(world_R_body: np.ndarray, yaw: float) -> tuple[float, np.ndarray]:
+    """r = wrap(yaw(world_R_body) - yaw) [rad] and its Jacobian w.r.t. the Pose3 tangent [rot, trans].
+
+    ``yaw(R) = atan2(R10, R00)``. With the right perturbation ``R Exp(w)`` the first
+    column moves by ``R[:, 1] w_z - R[:, 2] w_y``, so
+    ``d yaw = ((R10 R02 - R00 R12) w_y + (R00 R11 - R10 R01) w_z) / (R00^2 + R10^2)``;
+    roll about the body x axis and translation do not change it. Singular only when
+    the body x axis points straight up or down (no heading exists there).
+    """
+    R = np.asarray(world_R_body, float)
+    den = R[0, 0] ** 2 + R[1, 0] ** 2
+    r = wrap_angle(np.arctan2(R[1, 0], R[0, 0]) - yaw)
+    H = np.zeros((1, 6))
+    if den > 1e-12:
+        H[0, 1] = (R[1, 0] * R[0, 2] - R[0, 0] * R[1, 2]) / den
+        H[0, 2] = (R[0, 0] * R[1, 1] - R[1, 0] * R[0, 1]) / den
+    return r, H
+
+
+def heading_factor(i: int, m: HeadingFix, huber_k: float = 1.345) -> gtsam.CustomFactor:
+    """Custom factor for :func:`heading_residual` on X(i) (Huber when ``m.robust``)."""
+    yaw = float(m.yaw)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        r, J = heading_residual(values.atPose3(this.keys()[0]).rotation().matrix(), yaw)
+        if H is not None:
+            H[0] = J
+        return np.array([r])
+
+    return gtsam.CustomFactor(_model(np.array([[m.sigma ** 2]]), m.robust, huber_k), [X(i)], error)
 
 
 def world_displacement_factor(i: int, j: int, m: WorldDisplacement) -> gtsam.CustomFactor:

@@ -141,6 +141,43 @@ class LandmarkPoseFix:
 
 
 @dataclass(frozen=True)
+class HeadingFix:
+    """Absolute heading (yaw) of the body: the satellite layer's rotation, a compass, a magnetometer.
+
+    Yaw is the direction of the body's forward (x) axis projected on the horizontal
+    plane, counter-clockwise from world east about world up:
+    ``yaw = atan2(R[1, 0], R[0, 0])`` of ``world_R_body`` (ENU / FLU; 0 = facing east,
+    +pi/2 = facing north). Roll, pitch and position are not measured.
+
+    Attributes:
+        t: capture time [s].
+        yaw: measured yaw [rad] (any real number; the residual is wrapped to (-pi, pi]).
+        sigma: standard deviation [rad], > 0.
+        arrival: availability time [s] (None: at capture).
+        robust: use a robust (Huber) kernel.
+    """
+
+    t: float
+    yaw: float
+    sigma: float
+    arrival: float | None = None
+    robust: bool = False
+
+    blocks: ClassVar[tuple[StateBlock, ...]] = ()
+    attach: ClassVar[Attach] = Attach.CAPTURE
+
+    def __post_init__(self) -> None:
+        _check_time(self.t, self.arrival)
+        if not (np.isfinite(self.yaw) and np.isfinite(self.sigma) and self.sigma > 0):
+            raise ValueError(f"heading yaw and sigma must be finite, sigma > 0, got {self.yaw}, {self.sigma}")
+
+    def factor(self, keys: StateKeys) -> Any:
+        """The GTSAM factor on the state with ``keys``."""
+        from vgnav.estimation import factors as F
+        return F.heading_factor(keys.i, self)
+
+
+@dataclass(frozen=True)
 class RelativePose(_Interval):
     """Relative body pose between two capture times (visual odometry).
 
@@ -242,12 +279,12 @@ class WorldVelocity:
 
 #: The core's measurements attached to one state (sensor plug-ins add their own types:
 #: anything implementing :class:`vgnav.sensors.base.UnaryModel`).
-UnaryMeasurement = PositionFix | LandmarkPoseFix | WorldVelocity
+UnaryMeasurement = PositionFix | LandmarkPoseFix | HeadingFix | WorldVelocity
 #: The core's measurements between two states (:class:`vgnav.sensors.base.BinaryModel`).
 BinaryMeasurement = RelativePose | WorldDisplacement
 Measurement = Any  # ImuSample, or any unary / binary model
 
-__all__ = ["BinaryMeasurement", "ImuSample", "LandmarkPoseFix", "Measurement", "PositionFix",
+__all__ = ["BinaryMeasurement", "HeadingFix", "ImuSample", "LandmarkPoseFix", "Measurement", "PositionFix",
            "RelativePose", "UnaryMeasurement", "WorldDisplacement", "WorldVelocity", "arrival_time",
            "is_binary"]
 

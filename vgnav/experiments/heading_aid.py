@@ -7,7 +7,8 @@ drifts with the gyro bias and the baseline's layers turn image motion the wrong
 way — a weakness of the stand-in, not of the paper's design. On simulated flights
 :func:`compass_fixes` gives that INS what a compass would: absolute yaw
 measurements from the ground truth with a constant per-flight bias (residual hard
-iron, declination error) and white noise, as yaw-only pose priors
+iron, declination error) and white noise, as
+:class:`~vgnav.estimation.measurements.HeadingFix` measurements
 (:func:`vgnav.pipelines.satloc.heading_fix`). Only the baseline's INS gets them.
 """
 
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vgnav.errors import VgnavError
-from vgnav.estimation.measurements import LandmarkPoseFix
+from vgnav.estimation.measurements import HeadingFix
 from vgnav.pipelines.satloc import heading_fix
 from vgnav.trajectory import Trajectory
 
@@ -50,7 +51,7 @@ class CompassConfig:
 
 
 def compass_fixes(gt: Trajectory, t_from: float, t_to: float, cfg: CompassConfig,
-                  rng: np.random.Generator) -> tuple[LandmarkPoseFix, ...]:
+                  rng: np.random.Generator) -> tuple[HeadingFix, ...]:
     """Compass headings at ``cfg.rate_hz`` over [t_from, t_to] from the ground truth.
 
     Each is the true body pose with its heading moved by ``bias + noise`` (bias drawn
@@ -72,5 +73,5 @@ def compass_fixes(gt: Trajectory, t_from: float, t_to: float, cfg: CompassConfig
     for t, Rk, pk, nk in zip(ts, R, g.p, noise):
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = Rk, pk
-        out.append(heading_fix(float(t), T, -float(nk), sigma, robust=True, free_trans_sigma=1.0e5))
+        out.append(heading_fix(float(t), T, -float(nk), sigma, robust=True))
     return tuple(out)

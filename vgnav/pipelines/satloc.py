@@ -20,6 +20,8 @@ vgnav estimator used on the same frames.
 
 from __future__ import annotations
 
+import math
+
 import time
 from dataclasses import dataclass, field, replace
 from enum import Enum
@@ -27,7 +29,7 @@ from enum import Enum
 import numpy as np
 
 from vgnav.estimation.frontend import NavPrediction
-from vgnav.estimation.measurements import LandmarkPoseFix, RelativePose, WorldDisplacement
+from vgnav.estimation.measurements import HeadingFix, RelativePose, WorldDisplacement
 from vgnav.flight import ns_to_s
 from vgnav.maps.pyramid import MapPyramid
 from vgnav.satloc.absolute import AbsoluteConfig, AbsoluteLocalizer
@@ -76,7 +78,7 @@ class SatlocPipelineConfig:
         layer1_heading: also give the estimator Layer 1's heading: the homography's
             rotation is the heading error of the predicted attitude the view was
             ortho-normalised with, so each fix comes with an absolute yaw measurement
-            (a pose prior informative in world yaw only, :func:`heading_fix`). Without it
+            (a :class:`~vgnav.estimation.measurements.HeadingFix`, :func:`heading_fix`). Without it
             the heading is observable only through the drift between position fixes.
         static_sigma_heading_deg: fixed heading sigma of the static-fusion ablation [deg].
     """
@@ -294,16 +296,13 @@ class SatlocSource:
 
 
 def heading_fix(t: float, world_T_body_pred: np.ndarray, heading_error_deg: float, sigma_deg: float, *,
-                arrival: float | None = None, robust: bool = True, free_rot_sigma: float = 1.0,
-                free_trans_sigma: float = 1.0e3) -> LandmarkPoseFix:
-    """An absolute-yaw measurement as a pose prior informative in world yaw only.
+                arrival: float | None = None, robust: bool = True) -> HeadingFix:
+    """An absolute-yaw measurement from the heading error of a view made with a predicted pose.
 
-    The estimator has no yaw-only measurement type; a
-    :class:`~vgnav.estimation.measurements.LandmarkPoseFix` carries it: the predicted body
-    pose with its heading corrected, ``world_R_body = Rz(-heading_error) world_R_body_pred``,
-    whose covariance (GTSAM Pose3 tangent order [rot, trans], body frame) is ``sigma`` about
-    the world up axis and uninformative (``free_rot_sigma`` [rad], ``free_trans_sigma`` [m])
-    about the other two axes and in translation.
+    The true heading is the predicted one minus the error (a rotation of
+    ``-heading_error`` about world up), so the measured yaw is
+    ``yaw(world_R_body_pred) - heading_error`` (:class:`~vgnav.estimation.measurements.HeadingFix`:
+    yaw of the body x axis, counter-clockwise from east).
 
     Args:
         t: capture time [s].
@@ -313,17 +312,9 @@ def heading_fix(t: float, world_T_body_pred: np.ndarray, heading_error_deg: floa
         sigma_deg: its standard deviation [deg].
         arrival: availability time [s]. robust: Huber kernel.
     """
-    a = -np.radians(float(heading_error_deg))
-    rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
-    T = np.array(world_T_body_pred, float, copy=True)
-    T[:3, :3] = rz @ T[:3, :3]
-    Rb = T[:3, :3]
-    # world-frame rotation perturbation w -> body-frame tangent R^T w (Pose3 retracts on the right)
-    cov_rot = Rb.T @ np.diag([free_rot_sigma ** 2, free_rot_sigma ** 2, np.radians(sigma_deg) ** 2]) @ Rb
-    cov = np.zeros((6, 6))
-    cov[:3, :3] = 0.5 * (cov_rot + cov_rot.T)
-    cov[3:, 3:] = np.eye(3) * free_trans_sigma ** 2
-    return LandmarkPoseFix(t=float(t), world_T_body=T, cov=cov, arrival=arrival, robust=robust)
+    R = np.asarray(world_T_body_pred, float)[:3, :3]
+    yaw = math.atan2(R[1, 0], R[0, 0]) - math.radians(float(heading_error_deg))
+    return HeadingFix(t=float(t), yaw=yaw, sigma=math.radians(float(sigma_deg)), arrival=arrival, robust=robust)
 
 
 class SatlocFrontendInLoop:
