@@ -145,7 +145,7 @@ def test_real_euroc_v101_excerpt_loads():
         pytest.skip(f"{EXCERPT} not present (shared data folder beside the checkout)")
     f = read_flight(EXCERPT)
     assert f.name == "euroc-v101-excerpt" and f.origin is None
-    assert f.baro is None and f.fix is None and f.landmarks is None
+    assert f.sensor("baro") is None and f.fix is None and f.landmarks is None
     imu = f.imu
     assert imu.stamps_ns.dtype == np.int64 and imu.stamps_ns[0] == 1403715273262142976
     assert imu.gyro.shape == imu.accel.shape == (imu.stamps_ns.size, 3)
