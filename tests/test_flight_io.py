@@ -114,14 +114,18 @@ def test_round_trip_is_exact(tmp_path):
 
 
 def test_round_trip_minimal_flight_and_yaml_exponents(tmp_path):
-    """IMU only, no origin; noise values whose repr has an exponent without a dot (1e-05)."""
-    stamps = np.array([0, 1, 2, 10], dtype=np.int64)
-    imu = ImuData(stamps, np.zeros((4, 3)), np.ones((4, 3)), 1e9,
-                  noise=ImuNoise(1e-05, 2e-07, 0.0, 3e+20))
+    """IMU only, no origin; noise values whose repr has an exponent without a dot (1e-05).
+
+    The rate is the largest accepted (100 kHz, 10 us stamps) and the noise values are
+    within the loader's physical bounds.
+    """
+    stamps = np.array([0, 10_000, 20_000, 100_000], dtype=np.int64)
+    imu = ImuData(stamps, np.zeros((4, 3)), np.ones((4, 3)), 1e5,
+                  noise=ImuNoise(1e-05, 2e-07, 0.0, 3e-20))
     write_flight(Flight("m", imu), tmp_path / "m")
     g = read_flight(tmp_path / "m")
     assert g.origin is None and g.cam0 is None and g.fix is None and g.groundtruth is None
-    assert g.imu.noise == imu.noise and g.imu.rate_hz == 1e9
+    assert g.imu.noise == imu.noise and g.imu.rate_hz == 1e5
     assert_arrays_identical(g.imu.stamps_ns, stamps)
 
 
@@ -192,7 +196,7 @@ def test_write_refuses_data_that_would_not_read_back(tmp_path):
     assert exc.value.line == 7  # header + 5 rows before it
     assert read_flight(tmp_path / "flt").name == "test flight"
     nan = f.imu.gyro.copy()
-    nan[0, 1] = np.nan
+    nan[:50, 1] = np.nan  # 12.5 % of the samples: more than the reader tolerates
     with pytest.raises(FormatError, match="not finite"):
         write_flight(Flight("nan", ImuData(f.imu.stamps_ns, nan, f.imu.accel, 200.0)),
                      tmp_path / "other")

@@ -214,7 +214,8 @@ def test_names_needing_quotes_round_trip_through_a_flight_too(tmp_path):
     assert back.names == marks.names
     np.testing.assert_array_equal(back.lla, marks.lla)
     # write_flight writes landmarks.csv with the same writer
-    imu = ImuData(np.arange(3, dtype=np.int64), np.zeros((3, 3)), np.zeros((3, 3)), 1e9)
+    imu = ImuData(np.arange(3, dtype=np.int64) * 5_000_000, np.zeros((3, 3)), np.zeros((3, 3)),
+                  200.0)
     out = write_flight(Flight("q", imu, landmarks=marks), tmp_path / "flt")
     assert (out / "landmarks.csv").read_text(encoding="utf-8") == path.read_text(encoding="utf-8")
     assert read_flight(out).landmarks.names == marks.names

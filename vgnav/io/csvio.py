@@ -13,7 +13,12 @@ cosmetics:
   ``""`` for a quote inside), so text can hold commas and quotes;
 * a table may accept its columns in any order (``any_order``, for ``landmarks.csv``);
 * every data row must have exactly the header's number of columns, stamps are
-  integer nanoseconds fitting int64, values are finite floats.
+  integer nanoseconds fitting int64, values are finite floats (unless the caller
+  asks for ``allow_nonfinite`` and applies its own policy);
+* files are read line by line (:func:`read_lines`): a NUL byte or a line over
+  :data:`MAX_LINE_BYTES` fails at that line, so memory stays bounded by the file's
+  real content; an unreadable path (directory, link loop, permission, FIFO) is an
+  error naming it.
 
 Problems raise :class:`~vgnav.errors.FormatError` naming the file, the 1-based
 line and the column.
@@ -23,15 +28,23 @@ from __future__ import annotations
 
 import csv
 import enum
+import errno
 import math
+import os
 import re
+import stat
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
 from vgnav.errors import FormatError
+
+#: Longest accepted line [bytes]; a longer one is an error naming its line (a sensor CSV
+#: row is ~200 bytes; this bounds memory on a sparse, binary or line-break-free file).
+MAX_LINE_BYTES = 64 * 1024
 
 _INT64_MIN = -(2**63)
 _INT64_MAX = 2**63 - 1
@@ -118,25 +131,86 @@ def _short(text: str, n: int = 60) -> str:
     return text if len(text) <= n else text[: n - 3] + "..."
 
 
+def _open_error(path: Path, exc: OSError) -> FormatError:
+    """A FormatError naming ``path`` for an OSError raised while opening or reading it."""
+    if isinstance(exc, FileNotFoundError):
+        return FormatError(path, "file not found")
+    if isinstance(exc, IsADirectoryError):
+        return FormatError(path, "is a directory, expected a file")
+    if isinstance(exc, PermissionError):
+        return FormatError(path, "cannot read file: permission denied")
+    if exc.errno == errno.ELOOP:
+        return FormatError(path, "cannot read file: symbolic link loop")
+    return FormatError(path, f"cannot read file: {exc.strerror or exc}")
+
+
+def open_regular_file(path: Path) -> BinaryIO:
+    """``path`` opened for binary reading; it must be a regular file (or a link to one).
+
+    Raises:
+        FormatError: naming the path, when it is missing, a directory, a symbolic-link
+            loop, unreadable (permission), or not a regular file (a FIFO, a device).
+    """
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise _open_error(path, exc) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise FormatError(path, "is a directory, expected a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise FormatError(path, "not a regular file (a FIFO, socket or device?), expected a "
+                                "text file")
+    try:
+        return open(path, "rb")  # noqa: SIM115 (the caller closes it)
+    except OSError as exc:
+        raise _open_error(path, exc) from None
+
+
 def read_lines(path: str | Path) -> list[tuple[int, str]]:
     """Non-blank lines of a text file with their 1-based numbers (CRLF-safe, BOM stripped).
 
+    The file is read one line at a time, each at most :data:`MAX_LINE_BYTES` long, so
+    memory stays bounded by the file's real content: a huge sparse or binary file
+    fails at its first NUL byte or over-long line instead of being read whole.
+
     Raises:
-        FormatError: the file is missing, unreadable or not UTF-8 text.
+        FormatError: the file is missing, a directory, unreadable or not a regular file;
+            a line holds a NUL byte, is longer than :data:`MAX_LINE_BYTES`, or is not
+            UTF-8 text (naming the line).
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise FormatError(path, "file not found") from None
-    except OSError as exc:
-        raise FormatError(path, f"cannot read file: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = raw[: exc.start].count(b"\n") + 1
-        raise FormatError(path, "not UTF-8 text", line=line) from None
-    return [(i, s) for i, s in enumerate(text.splitlines(), start=1) if s.strip()]
+    out: list[tuple[int, str]] = []
+    lineno = 0
+    with open_regular_file(path) as fh:
+        first = True
+        while True:
+            try:
+                raw = fh.readline(MAX_LINE_BYTES + 1)
+            except OSError as exc:
+                raise _open_error(path, exc) from None
+            if not raw:
+                break
+            if first:
+                if raw.startswith(b"\xef\xbb\xbf"):
+                    raw = raw[3:]
+                first = False
+            if b"\0" in raw:
+                raise FormatError(path, "NUL byte in the line: not a text file (truncated, "
+                                        "sparse or binary?)", line=lineno + 1)
+            if len(raw) > MAX_LINE_BYTES and not raw.endswith(b"\n"):
+                raise FormatError(path, f"line longer than {MAX_LINE_BYTES} bytes "
+                                        f"({MAX_LINE_BYTES // 1024} KiB): not a CSV row",
+                                  line=lineno + 1)
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                raise FormatError(path, "not UTF-8 text", line=lineno + 1) from None
+            # splitlines also splits at lone CR etc., as reading the whole text would.
+            for piece in text.splitlines() or [""]:
+                lineno += 1
+                if piece.strip():
+                    out.append((lineno, piece))
+    return out
 
 
 def _split(line: str) -> list[str]:
@@ -222,18 +296,20 @@ def _parse_stamp(path: Path, s: str, line: int, col: Column) -> int:
     return v
 
 
-def _parse_float(path: Path, s: str, line: int, col: Column) -> float:
+def _parse_float(path: Path, s: str, line: int, col: Column, allow_nonfinite: bool = False
+                 ) -> float:
     s = s.strip()
     if not _FLOAT_RE.match(s):
         raise FormatError(path, f"'{_short(s, 30)}' is not a number (expected a number such as "
                                 "12.5 or -3e-4)", line=line, field=col.name)
     v = float(s)
-    if not math.isfinite(v):
+    if not allow_nonfinite and not math.isfinite(v):
         raise FormatError(path, f"value '{s}' is not finite", line=line, field=col.name)
     return v
 
 
-def _parse_slow(path: Path, rows: list[tuple[int, list[str]]], columns: Sequence[Column]
+def _parse_slow(path: Path, rows: list[tuple[int, list[str]]], columns: Sequence[Column],
+                allow_nonfinite: bool = False
                 ) -> tuple[list[list[int]], list[list[float]], list[list[str]]]:
     """Cell-by-cell parse that names the first bad cell (authoritative)."""
     stamps: list[list[int]] = []
@@ -247,7 +323,7 @@ def _parse_slow(path: Path, rows: list[tuple[int, list[str]]], columns: Sequence
             if col.kind is Kind.STAMP:
                 srow.append(_parse_stamp(path, f, lineno, col))
             elif col.kind is Kind.FLOAT:
-                vrow.append(_parse_float(path, f, lineno, col))
+                vrow.append(_parse_float(path, f, lineno, col, allow_nonfinite))
             else:
                 if not f:
                     raise FormatError(path, "empty value", line=lineno, field=col.name)
@@ -260,7 +336,7 @@ def _parse_slow(path: Path, rows: list[tuple[int, list[str]]], columns: Sequence
 
 def read_table(path: str | Path, columns: Sequence[Column], *,
                order: StampOrder = StampOrder.STRICT, allow_empty: bool = False,
-               any_order: bool = False) -> Table:
+               any_order: bool = False, allow_nonfinite: bool = False) -> Table:
     """Read a CSV file with a header line and the given columns.
 
     Args:
@@ -270,6 +346,9 @@ def read_table(path: str | Path, columns: Sequence[Column], *,
         allow_empty: accept a header with no data rows (otherwise an error).
         any_order: accept the header's columns in any order (each exactly once); the
             returned table holds them in ``columns`` order.
+        allow_nonfinite: keep ``nan``/``inf`` values (and numbers that overflow a double,
+            read as inf) instead of refusing them, for a caller that applies its own
+            policy to impossible samples (the IMU reader).
 
     Returns:
         The parsed :class:`Table`.
@@ -277,7 +356,9 @@ def read_table(path: str | Path, columns: Sequence[Column], *,
     Raises:
         FormatError: missing/wrong header, empty file, wrong column count,
             non-numeric or non-finite value, non-integer stamp, stamps out of order,
-            malformed quoted field.
+            malformed quoted field; an unreadable path (directory, link loop,
+            permission), a NUL byte or a line over :data:`MAX_LINE_BYTES` (see
+            :func:`read_lines`).
     """
     path = Path(path)
     columns = tuple(columns)
@@ -314,11 +395,11 @@ def read_table(path: str | Path, columns: Sequence[Column], *,
         if rows is None:
             rows = [(n, _split(s)) for n, s in body]
         rows = [(n, [fields[i] for i in where]) for n, fields in rows]
-        sl, vl, tl = _parse_slow(path, rows, columns)
+        sl, vl, tl = _parse_slow(path, rows, columns, allow_nonfinite)
         stamps = np.array(sl, dtype=np.int64).reshape(len(body), len(s_idx))
         values = np.array(vl, dtype=np.float64).reshape(len(body), len(v_idx))
         text = tuple(tuple(c) for c in tl)
-    else:
+    elif not allow_nonfinite:
         bad = ~np.isfinite(values)
         if bad.any():
             r, c = np.argwhere(bad)[0]

@@ -76,15 +76,89 @@ def _table(path: str | Path, columns: tuple[Column, ...], order: StampOrder = St
 # ------------------------------------------------------------ per-file readers
 
 
+#: Largest possible angular rate [rad/s] (about 160 rev/s): a sample beyond it is impossible.
+IMU_GYRO_MAX = 1.0e3
+#: Largest possible specific force [m/s^2] (about 1000 g): a sample beyond it is impossible.
+IMU_ACCEL_MAX = 1.0e4
+#: Largest fraction of impossible IMU samples a file may hold; beyond it the file is an error.
+IMU_IMPOSSIBLE_MAX_FRACTION = 0.10
+#: Factor by which the median IMU sample rate may differ from sensor.yaml's rate_hz
+#: before the file is refused (a factor 1000 means microsecond stamps, 1e9 seconds).
+IMU_RATE_MISMATCH_FACTOR = 20.0
+
+
+def impossible_imu_rows(gyro: np.ndarray, accel: np.ndarray) -> np.ndarray:
+    """Which IMU samples are physically impossible.
+
+    A sample is impossible when any of its six values is non-finite (nan, inf, or a
+    number such as 1e400 that overflows a double), when ``|gyro| > IMU_GYRO_MAX``
+    (1e3 rad/s) or when ``|accel| > IMU_ACCEL_MAX`` (1e4 m/s^2); the norms are computed
+    without overflow, so 1e300 is flagged, not a crash.
+
+    :func:`read_imu_csv` returns such samples (it refuses the file only when more than
+    :data:`IMU_IMPOSSIBLE_MAX_FRACTION` of them are impossible); a later stage drops
+    the rows flagged here, counts them and reports them.
+
+    Args:
+        gyro: (N, 3) angular rate [rad/s].
+        accel: (N, 3) specific force [m/s^2].
+
+    Returns:
+        (N,) bool, True for an impossible sample.
+    """
+    g = np.asarray(gyro, dtype=np.float64).reshape(-1, 3)
+    a = np.asarray(accel, dtype=np.float64).reshape(-1, 3)
+    if g.shape != a.shape:
+        raise ValueError(f"gyro {g.shape} and accel {a.shape} must have the same shape")
+    finite = np.isfinite(g).all(axis=1) & np.isfinite(a).all(axis=1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        g_norm = np.hypot(np.hypot(g[:, 0], g[:, 1]), g[:, 2])
+        a_norm = np.hypot(np.hypot(a[:, 0], a[:, 1]), a[:, 2])
+        return ~finite | (g_norm > IMU_GYRO_MAX) | (a_norm > IMU_ACCEL_MAX)
+
+
 def read_imu_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``imu0/data.csv``.
+
+    Non-finite or impossible samples (:func:`impossible_imu_rows`) are returned as
+    written, for a later stage to drop and count, unless more than
+    :data:`IMU_IMPOSSIBLE_MAX_FRACTION` of the rows are impossible: then the file is refused.
 
     Returns:
         ``(stamps_ns (N,) int64, gyro (N, 3) [rad/s], accel (N, 3) [m/s^2])`` in the IMU frame;
         stamps strictly increasing.
+
+    Raises:
+        FormatError: as :func:`~vgnav.io.csvio.read_table`, or more than 10 % impossible
+            samples (naming the first one's line and column).
     """
-    t = _table(path, IMU_COLUMNS)
-    return t.stamps[:, 0].copy(), t.values[:, 0:3].copy(), t.values[:, 3:6].copy()
+    t = read_table(path, IMU_COLUMNS, allow_nonfinite=True)
+    gyro, accel = t.values[:, 0:3].copy(), t.values[:, 3:6].copy()
+    bad = impossible_imu_rows(gyro, accel)
+    n_bad, n = int(bad.sum()), len(t)
+    if n_bad > IMU_IMPOSSIBLE_MAX_FRACTION * n:
+        i = int(np.flatnonzero(bad)[0])
+        row = t.values[i]
+        nonfinite = np.flatnonzero(~np.isfinite(row))
+        if nonfinite.size:
+            c = int(nonfinite[0])
+            what = f"value {float(row[c])!r} is not finite"
+        else:
+            g_norm = float(np.hypot.reduce(row[0:3]))
+            if g_norm > IMU_GYRO_MAX:
+                c = int(np.argmax(np.abs(row[0:3])))
+                what = f"|gyro| = {g_norm:.6g} rad/s is above {IMU_GYRO_MAX:g} rad/s"
+            else:
+                c = 3 + int(np.argmax(np.abs(row[3:6])))
+                what = (f"|accel| = {float(np.hypot.reduce(row[3:6])):.6g} m/s^2 is above "
+                        f"{IMU_ACCEL_MAX:g} m/s^2")
+        raise FormatError(t.path, f"{what}; {n_bad} of {n} samples "
+                                  f"({100.0 * n_bad / n:.3g} %) are impossible (non-finite, "
+                                  f"|gyro| > {IMU_GYRO_MAX:g} rad/s or |accel| > "
+                                  f"{IMU_ACCEL_MAX:g} m/s^2), more than the "
+                                  f"{100 * IMU_IMPOSSIBLE_MAX_FRACTION:g} % a file may hold",
+                          line=int(t.lines[i]), field=IMU_COLUMNS[1 + c].name)
+    return t.stamps[:, 0].copy(), gyro, accel
 
 
 def read_camera_csv(path: str | Path) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
@@ -171,11 +245,27 @@ def read_imu(sensor_dir: str | Path) -> ImuData:
     d = Path(sensor_dir)
     csv, yml = d / "data.csv", d / "sensor.yaml"
     for f, what in ((csv, "IMU samples"), (yml, "IMU rate_hz, T_BS and noise model")):
-        if not f.is_file():
+        # Present but unreadable (a directory, a link loop, no permission): the readers
+        # below raise a FormatError naming it; only a truly absent file is "missing".
+        if not f.exists() and not f.is_symlink():
             raise VgnavError(f"{f}: missing required file ({what}); a flight needs "
                              f"{IMU_DIR}/data.csv and {IMU_DIR}/sensor.yaml")
     stamps, gyro, accel = read_imu_csv(csv)
     rate, noise, body_T_sensor = read_imu_yaml(yml)
+    if stamps.size >= 2:
+        dt = np.diff(stamps)
+        median_dt = float(np.median(dt[dt > 0])) if np.any(dt > 0) else 0.0
+        if median_dt > 0:
+            measured = 1e9 / median_dt
+            factor = max(measured / rate, rate / measured)
+            if factor >= IMU_RATE_MISMATCH_FACTOR:
+                raise FormatError(csv, f"the stamps' median rate {measured:.6g} Hz (median "
+                                       f"interval {median_dt:.6g} ns) contradicts "
+                                       f"{yml.name}'s rate_hz {rate:g} Hz by a factor "
+                                       f"{factor:.3g} (>= {IMU_RATE_MISMATCH_FACTOR:g} is "
+                                       "refused): stamps must be integer nanoseconds "
+                                       "(microseconds would give a factor 1000)",
+                                  field=IMU_COLUMNS[0].name)
     return ImuData(stamps_ns=stamps, gyro=gyro, accel=accel, rate_hz=rate, noise=noise,
                    body_T_sensor=body_T_sensor)
 
@@ -185,7 +275,7 @@ def read_camera(sensor_dir: str | Path, *, check_images: bool = True) -> CameraD
     d = Path(sensor_dir)
     csv, yml = d / "data.csv", d / "sensor.yaml"
     for f, what in ((csv, "frame stamps and file names"), (yml, "camera calibration")):
-        if not f.is_file():
+        if not f.exists() and not f.is_symlink():  # unreadable ones: the readers name them
             raise VgnavError(f"{f}: missing file ({what}); a cam0 folder needs data.csv "
                              "and sensor.yaml")
     stamps, names, lines = read_camera_csv(csv)
@@ -198,12 +288,23 @@ def read_camera(sensor_dir: str | Path, *, check_images: bool = True) -> CameraD
 
 def check_camera_images(csv_path: str | Path, image_dir: str | Path, names: tuple[str, ...],
                         lines: np.ndarray) -> None:
-    """Raise FormatError at the first csv line whose image is not a file under ``image_dir``."""
+    """Raise FormatError at the first csv line whose image is not a file under ``image_dir``.
+
+    An ``image_dir`` that exists but cannot be listed (not a directory, a link loop, no
+    permission) is an error naming it, when any image is listed.
+    """
     image_dir = Path(image_dir)
     try:
         present = set(os.listdir(image_dir))
-    except OSError:
+    except FileNotFoundError:
         present = set()
+    except OSError as exc:
+        if len(names) == 0:
+            present = set()
+        else:
+            raise FormatError(image_dir, f"cannot list the image folder ({exc.strerror or exc}); "
+                                         f"{len(names)} images are listed in {Path(csv_path).name}"
+                              ) from None
     for name, line in zip(names, np.asarray(lines).tolist()):
         if name in present and ("/" not in name and "\\" not in name):
             continue

@@ -3,9 +3,12 @@
 Covers the EuRoC ``sensor.yaml`` files (imu0, cam0), our optional
 ``baro0/sensor.yaml`` and ``flight.yaml``. EuRoC files written by OpenCV may
 start with a ``%YAML:1.0`` line (rejected by PyYAML); it is dropped before
-parsing, and OpenCV's ``!!opencv-matrix`` tag is read as a plain mapping.
-Every problem raises :class:`~vgnav.errors.FormatError` naming the file, the
-line of the offending key and the key.
+parsing, and OpenCV's ``!!opencv-matrix`` tag is read as a plain mapping. A key
+repeated in any mapping is an error (PyYAML alone keeps the last one), and
+values are checked against physical bounds (module constants such as
+:data:`GYRO_NOISE_DENSITY_MAX`, stated in each message). Every problem raises
+:class:`~vgnav.errors.FormatError` naming the file, the line of the offending key
+and the key.
 """
 
 from __future__ import annotations
@@ -39,12 +42,66 @@ _UNSUPPORTED_CAMERA = {
     m: "vgnav's camera model is pinhole only" for m in ("omni", "ds", "eucm", "double-sphere",
                                                        "fisheye", "kannala-brandt")}
 
+# Physical bounds on sensor.yaml values: generous (one to three orders of magnitude
+# beyond any real MEMS/tactical sensor), so a value beyond them is a unit or typing
+# error, never a real sensor. Each error message states the bound.
+#: Upper bound on ``gyroscope_noise_density`` [rad/s/sqrt(Hz)] (ADIS16448: 1.7e-4).
+GYRO_NOISE_DENSITY_MAX = 1.0
+#: Upper bound on ``gyroscope_random_walk`` [rad/s^2/sqrt(Hz)] (ADIS16448: 1.9e-5).
+GYRO_RANDOM_WALK_MAX = 1.0
+#: Upper bound on ``accelerometer_noise_density`` [m/s^2/sqrt(Hz)] (ADIS16448: 2e-3).
+ACCEL_NOISE_DENSITY_MAX = 10.0
+#: Upper bound on ``accelerometer_random_walk`` [m/s^3/sqrt(Hz)] (ADIS16448: 3e-3).
+ACCEL_RANDOM_WALK_MAX = 10.0
+#: Upper bound on an IMU's ``rate_hz`` [Hz] (rate_hz must be in (0, this]).
+IMU_RATE_MAX_HZ = 100_000.0
+#: Upper bound on a camera's ``rate_hz`` [Hz].
+CAMERA_RATE_MAX_HZ = 10_000.0
+#: Upper bound on the length of T_BS's translation [m] (sensor to body origin).
+TBS_TRANSLATION_MAX_M = 100.0
+#: Upper bound on a camera's focal lengths fu, fv [px].
+FOCAL_MAX_PX = 1.0e6
+#: Upper bound on a camera's width and height [px].
+RESOLUTION_MAX_PX = 100_000
+
+#: Largest accepted YAML file [bytes] (a sensor.yaml is ~1 KiB; bounds memory).
+YAML_MAX_BYTES = 1024 * 1024
+
 _OPENCV_DIRECTIVE = re.compile(r"^%YAML[:\s]")
 _FLOAT_TEXT = re.compile(r"^[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?$")
 
 
+class _DuplicateKey(yaml.MarkedYAMLError):
+    """A mapping repeats a key (PyYAML would silently keep the last value)."""
+
+    def __init__(self, key: str, first_line: int, mark: yaml.Mark) -> None:
+        super().__init__(problem=f"duplicate key '{key}'", problem_mark=mark)
+        self.key = key
+        self.first_line = first_line
+
+
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that also reads OpenCV's ``!!opencv-matrix`` as a mapping."""
+    """SafeLoader that refuses duplicate keys and reads OpenCV's ``!!opencv-matrix`` as a
+    mapping."""
+
+    def construct_mapping(self, node: yaml.Node, deep: bool = False) -> dict:
+        if isinstance(node, yaml.MappingNode):
+            seen: dict = {}
+            for key_node, _value in node.value:
+                if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == _MERGE_TAG:
+                    continue
+                key = self.construct_object(key_node)
+                try:
+                    first = seen.get(key)
+                except TypeError:  # unhashable: the base class reports it
+                    continue
+                if first is not None:
+                    raise _DuplicateKey(str(key_node.value), first, key_node.start_mark)
+                seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
 
 
 def _construct_opencv(loader: yaml.SafeLoader, node: yaml.Node) -> dict:
@@ -82,24 +139,46 @@ def load_yaml(path: str | Path) -> YamlDoc:
     """Parse a YAML mapping file (empty file -> empty mapping).
 
     Raises:
-        FormatError: unreadable file, YAML syntax error (with its line), or a
-            top level that is not a mapping.
+        FormatError: a missing, unreadable (directory, symbolic-link loop, permission,
+            not a regular file) or oversized (> :data:`YAML_MAX_BYTES`) file, a NUL
+            byte, non-UTF-8 text, a YAML syntax error (with its line), a key repeated
+            in a mapping (at the repeat's line), or a top level that is not a mapping.
     """
+    from vgnav.io.csvio import open_regular_file
+
     path = Path(path)
+    with open_regular_file(path) as fh:
+        try:
+            raw = fh.read(YAML_MAX_BYTES + 1)
+        except OSError as exc:
+            raise FormatError(path, f"cannot read file: {exc.strerror or exc}") from None
+    if len(raw) > YAML_MAX_BYTES:
+        raise FormatError(path, f"larger than {YAML_MAX_BYTES // 1024} KiB: not a sensor or "
+                                "flight description")
+    nul = raw.find(b"\0")
+    if nul >= 0:
+        raise FormatError(path, "NUL byte: not a text file", line=raw[:nul].count(b"\n") + 1)
     try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise FormatError(path, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise FormatError(path, f"cannot read file as UTF-8 text: {exc}") from None
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise FormatError(path, "not UTF-8 text", line=raw[:exc.start].count(b"\n") + 1) \
+            from None
     lines = text.splitlines()
     if lines and _OPENCV_DIRECTIVE.match(lines[0]):
         # OpenCV writes "%YAML:1.0", which PyYAML rejects; comment it out (keeps line numbers).
         text = "\n".join(["#" + lines[0]] + lines[1:])
     loader = _Loader(text)
+    node = None
     try:
         node = loader.get_single_node()
         data = loader.construct_document(node) if node is not None else None
+    except _DuplicateKey as exc:
+        line = exc.problem_mark.line + 1
+        parent = _top_key_around(node, exc.problem_mark.line)
+        where = f" in '{parent}'" if parent is not None and parent != exc.key else ""
+        raise FormatError(path, f"duplicate key '{exc.key}'{where} (first on line "
+                                f"{exc.first_line}); each key may appear only once",
+                          line=line, field=parent if parent is not None else exc.key) from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line = mark.line + 1 if mark is not None else None
@@ -120,6 +199,18 @@ def load_yaml(path: str | Path) -> YamlDoc:
             if isinstance(k, yaml.ScalarNode):
                 key_lines.setdefault(k.value, k.start_mark.line + 1)
     return YamlDoc(path, data, key_lines)
+
+
+def _top_key_around(node: yaml.Node | None, line0: int) -> str | None:
+    """The top-level key whose entry holds 0-based line ``line0``: the last one starting
+    on or before it (None if none)."""
+    if not isinstance(node, yaml.MappingNode):
+        return None
+    found = None
+    for k, _v in node.value:
+        if isinstance(k, yaml.ScalarNode) and k.start_mark.line <= line0:
+            found = str(k.value)
+    return found
 
 
 # --------------------------------------------------------------------- values
@@ -159,8 +250,10 @@ def require(doc: YamlDoc, key: str, *, hint: str = "") -> Any:
 
 
 def number(doc: YamlDoc, key: str, *, required: bool = True, minimum: float | None = None,
-           positive: bool = False, default: float | None = None) -> float | None:
-    """A numeric key, checked against ``minimum`` (inclusive) / ``positive`` (> 0)."""
+           positive: bool = False, default: float | None = None,
+           maximum: float | None = None, unit: str = "") -> float | None:
+    """A numeric key, checked against ``minimum`` (inclusive) / ``positive`` (> 0) and
+    ``maximum`` (inclusive; the message states it, in ``unit``)."""
     if key not in doc.data:
         if required:
             raise doc.error(key, f"missing required key '{key}'")
@@ -170,6 +263,10 @@ def number(doc: YamlDoc, key: str, *, required: bool = True, minimum: float | No
         raise doc.error(key, f"must be > 0, got {x!r}")
     if minimum is not None and x < minimum:
         raise doc.error(key, f"must be >= {minimum:g}, got {x!r}")
+    if maximum is not None and x > maximum:
+        u = f" {unit}" if unit else ""
+        raise doc.error(key, f"{x!r}{u} is above the physical bound {maximum:g}{u} "
+                             "(a unit or typing error?)")
     return x
 
 
@@ -212,11 +309,14 @@ def choice(doc: YamlDoc, key: str, allowed: tuple[str, ...], *, required: bool =
     raise doc.error(key, f"expected one of {', '.join(spelled)}, got {_describe(v)}")
 
 
-def transform(doc: YamlDoc, key: str = "T_BS") -> np.ndarray:
+def transform(doc: YamlDoc, key: str = "T_BS", *,
+              max_translation: float | None = TBS_TRANSLATION_MAX_M) -> np.ndarray:
     """A required rigid 4x4 transform ``{rows: 4, cols: 4, data: [16 numbers]}`` (row-major).
 
     A plain nested 4x4 list is accepted too. The matrix is returned verbatim
-    (not re-orthonormalised) after checking R^T R = I, det R = +1 and last row 0 0 0 1.
+    (not re-orthonormalised) after checking that every entry is finite, R^T R = I,
+    det R = +1, last row 0 0 0 1 and (unless ``max_translation`` is None)
+    |t| <= ``max_translation`` [m].
     """
     value = require(doc, key, hint="a 4x4 matrix {rows: 4, cols: 4, data: [16 numbers]}")
     if isinstance(value, dict):
@@ -240,6 +340,12 @@ def transform(doc: YamlDoc, key: str = "T_BS") -> np.ndarray:
     m = np.array([as_float(doc, key, x, what="16 numbers in 'data'") for x in data],
                  dtype=np.float64).reshape(4, 4)
     check_rigid(doc, key, m)
+    if max_translation is not None:
+        t = float(np.linalg.norm(m[:3, 3]))
+        if not t <= max_translation:
+            raise doc.error(key, f"translation |t| = {t:.6g} m is above the physical bound "
+                                 f"{max_translation:g} m (a sensor sits on the vehicle; "
+                                 "millimetres written as metres?)")
     return m
 
 
@@ -266,18 +372,25 @@ def read_imu_yaml(path: str | Path) -> tuple[float, ImuNoise, np.ndarray]:
     """EuRoC ``imu0/sensor.yaml``.
 
     Returns:
-        ``(rate_hz, noise, body_T_sensor)``: nominal rate [Hz], continuous-time
-        noise densities / random walks (must be >= 0), and the 4x4 pose of the IMU in body.
+        ``(rate_hz, noise, body_T_sensor)``: nominal rate [Hz] in (0,
+        :data:`IMU_RATE_MAX_HZ`], continuous-time noise densities / random walks (finite,
+        >= 0 and at most :data:`GYRO_NOISE_DENSITY_MAX`, :data:`GYRO_RANDOM_WALK_MAX`,
+        :data:`ACCEL_NOISE_DENSITY_MAX`, :data:`ACCEL_RANDOM_WALK_MAX`), and the 4x4 pose
+        of the IMU in body (rigid, |t| <= :data:`TBS_TRANSLATION_MAX_M`).
     """
     doc = load_yaml(path)
     choice(doc, "sensor_type", ("imu",), required=False)
     body_T_sensor = transform(doc, "T_BS")
-    rate = number(doc, "rate_hz", positive=True)
+    rate = number(doc, "rate_hz", positive=True, maximum=IMU_RATE_MAX_HZ, unit="Hz")
     noise = ImuNoise(
-        gyro_noise_density=number(doc, "gyroscope_noise_density", minimum=0.0),
-        gyro_random_walk=number(doc, "gyroscope_random_walk", minimum=0.0),
-        accel_noise_density=number(doc, "accelerometer_noise_density", minimum=0.0),
-        accel_random_walk=number(doc, "accelerometer_random_walk", minimum=0.0),
+        gyro_noise_density=number(doc, "gyroscope_noise_density", minimum=0.0,
+                                  maximum=GYRO_NOISE_DENSITY_MAX, unit="rad/s/sqrt(Hz)"),
+        gyro_random_walk=number(doc, "gyroscope_random_walk", minimum=0.0,
+                                maximum=GYRO_RANDOM_WALK_MAX, unit="rad/s^2/sqrt(Hz)"),
+        accel_noise_density=number(doc, "accelerometer_noise_density", minimum=0.0,
+                                   maximum=ACCEL_NOISE_DENSITY_MAX, unit="m/s^2/sqrt(Hz)"),
+        accel_random_walk=number(doc, "accelerometer_random_walk", minimum=0.0,
+                                 maximum=ACCEL_RANDOM_WALK_MAX, unit="m/s^3/sqrt(Hz)"),
     )
     return rate, noise, body_T_sensor
 
@@ -287,25 +400,38 @@ def read_camera_yaml(path: str | Path) -> CameraInfo:
 
     ``distortion_model`` may be spelled ``radtan`` (Kalibr, vgnav) or
     ``radial-tangential`` (EuRoC); other models (``equidistant``, ...) are refused
-    with a message listing what is supported.
+    with a message listing what is supported. Bounds: rate in (0,
+    :data:`CAMERA_RATE_MAX_HZ`], width and height integers in [1,
+    :data:`RESOLUTION_MAX_PX`], focal lengths in (0, :data:`FOCAL_MAX_PX`], principal
+    point inside the image (0 < cu <= width, 0 < cv <= height), T_BS as for the IMU.
     """
     doc = load_yaml(path)
     choice(doc, "sensor_type", ("camera",), required=False)
     body_T_cam = transform(doc, "T_BS")
-    rate = number(doc, "rate_hz", positive=True)
+    rate = number(doc, "rate_hz", positive=True, maximum=CAMERA_RATE_MAX_HZ, unit="Hz")
     res = require(doc, "resolution", hint="[width, height] in pixels")
     if (not isinstance(res, (list, tuple)) or len(res) != 2
             or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in res)):
         raise doc.error("resolution", f"expected [width, height] as two positive integers, "
                                       f"got {_describe(res)}")
+    if max(res) > RESOLUTION_MAX_PX:
+        raise doc.error("resolution", f"{res[0]}x{res[1]} px is above the bound "
+                                      f"{RESOLUTION_MAX_PX} px a side")
+    w, h = int(res[0]), int(res[1])
     choice(doc, "camera_model", CAMERA_MODELS, known=_UNSUPPORTED_CAMERA)
     fu, fv, cu, cv = number_list(doc, "intrinsics", 4, hint="[fu, fv, cu, cv]")
     if not (fu > 0 and fv > 0):
         raise doc.error("intrinsics", f"focal lengths fu, fv must be > 0, got {fu!r}, {fv!r}")
+    if max(fu, fv) > FOCAL_MAX_PX:
+        raise doc.error("intrinsics", f"focal lengths fu, fv = {fu!r}, {fv!r} px: above the "
+                                      f"physical bound {FOCAL_MAX_PX:g} px")
+    if not (0 < cu <= w and 0 < cv <= h):
+        raise doc.error("intrinsics", f"principal point (cu, cv) = ({cu!r}, {cv!r}) px must "
+                                      f"be > 0 and inside the {w}x{h} image")
     choice(doc, "distortion_model", DISTORTION_MODELS, aliases=DISTORTION_ALIASES,
            known=_UNSUPPORTED_DISTORTION)
     k1, k2, p1, p2 = number_list(doc, "distortion_coefficients", 4, hint="[k1, k2, p1, p2]")
-    return CameraInfo(resolution=(int(res[0]), int(res[1])), intrinsics=(fu, fv, cu, cv),
+    return CameraInfo(resolution=(w, h), intrinsics=(fu, fv, cu, cv),
                       distortion=(k1, k2, p1, p2), rate_hz=rate, body_T_cam=body_T_cam)
 
 
