@@ -14,7 +14,8 @@ from vgnav.sim import FixParams, Scenario, SimConfig, simulate
 
 def _assert_same(read, mem):
     for name in ("imu", "baro", "fix", "groundtruth"):
-        a, b = getattr(read, name), getattr(mem, name)
+        get = (lambda fl: fl.sensor(name)) if name == "baro" else (lambda fl: getattr(fl, name))
+        a, b = get(read), get(mem)
         for f in dataclasses.fields(b):
             va, vb = getattr(a, f.name), getattr(b, f.name)
             if isinstance(vb, np.ndarray):

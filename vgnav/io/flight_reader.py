@@ -178,14 +178,26 @@ def read_camera_csv(path: str | Path) -> tuple[np.ndarray, tuple[str, ...], np.n
     return t.stamps[:, 0].copy(), names, t.lines
 
 
+#: Accepted fix standard deviations [m]: below a millimetre no receiver or map match is,
+#: above 100 km a "fix" says nothing (and either end breaks the factor's whitening).
+FIX_SIGMA_MIN, FIX_SIGMA_MAX = 1e-3, 1e5
+#: Largest |ENU coordinate| of a fix [m] (10 000 km: beyond the local tangent frame's use).
+FIX_POSITION_MAX = 1e7
+
+
 def read_fix_csv(path: str | Path) -> FixData:
     """``fix0/data.csv``: position fixes in world ENU.
 
-    Capture stamps must be non-decreasing, arrival >= capture, sigmas > 0.
+    Capture stamps must be non-decreasing, arrival >= capture, sigmas in
+    [:data:`FIX_SIGMA_MIN`, :data:`FIX_SIGMA_MAX`], |position| <= :data:`FIX_POSITION_MAX`.
     """
     t = _table(path, FIX_COLUMNS, order=StampOrder.NON_DECREASING)
     check_not_before(t, "arrival_timestamp [ns]", "timestamp [ns]")
     check_positive(t, ("sigma_x [m]", "sigma_y [m]", "sigma_z [m]"))
+    for c in ("sigma_x [m]", "sigma_y [m]", "sigma_z [m]"):
+        check_range(t, c, FIX_SIGMA_MIN, FIX_SIGMA_MAX)
+    for c in ("p_x [m]", "p_y [m]", "p_z [m]"):
+        check_range(t, c, -FIX_POSITION_MAX, FIX_POSITION_MAX)
     return FixData(stamps_ns=t.stamps[:, 0].copy(), arrival_ns=t.stamps[:, 1].copy(),
                    position=t.values[:, 0:3].copy(), sigma=t.values[:, 3:6].copy())
 
@@ -343,21 +355,20 @@ def read_flight(path: str | Path, *, check_images: bool = True) -> Flight:
         raise VgnavError(f"{root / IMU_DIR / 'data.csv'}: missing; a flight directory needs the "
                          f"IMU samples at FLIGHT/{IMU_DIR}/data.csv{hint}")
     name, origin, extra = None, None, {}
-    if (root / FLIGHT_YAML).is_file():
+    if _present(root / FLIGHT_YAML):
         name, origin, extra = read_flight_yaml(root / FLIGHT_YAML)
     if name is None:
         name = root.resolve().name
     imu = read_imu(root / IMU_DIR)
     cam0 = None
-    if (root / CAM_DIR).is_dir():
+    if _present(root / CAM_DIR):
         cam0 = read_camera(root / CAM_DIR, check_images=check_images)
     sensors = read_plugin_sensors(root)
-    fix = read_fix_csv(root / FIX_DIR / "data.csv") if (root / FIX_DIR / "data.csv").is_file() \
-        else None
+    fix = read_fix_csv(root / FIX_DIR / "data.csv") if _present(root / FIX_DIR / "data.csv") else None
     gt = (read_groundtruth_csv(root / GT_DIR / "data.csv")
-          if (root / GT_DIR / "data.csv").is_file() else None)
+          if _present(root / GT_DIR / "data.csv") else None)
     landmarks = (read_landmarks_csv(root / LANDMARKS_CSV)
-                 if (root / LANDMARKS_CSV).is_file() else None)
+                 if _present(root / LANDMARKS_CSV) else None)
     return Flight(name=name, imu=imu, origin=origin, cam0=cam0, fix=fix,
                   groundtruth=gt, landmarks=landmarks, path=root, extra=extra, sensors=sensors)
 
@@ -371,6 +382,13 @@ def read_plugin_sensors(root: str | Path) -> dict:
     out = {}
     for p in PLUGINS:
         folder = Path(root) / "mav0" / p.folder
-        if (folder / "data.csv").exists() or (folder / "data.csv").is_symlink():
+        if _present(folder / "data.csv"):
             out[p.name] = p.read(folder)
     return out
+
+
+def _present(path: Path) -> bool:
+    """Whether an optional file or folder is there at all: an existing path that cannot be
+    read (a directory instead of a file, a broken link, a link loop) counts as present, so
+    its reader reports it instead of the sensor silently disappearing."""
+    return path.exists() or path.is_symlink()

@@ -15,13 +15,14 @@ Files (docs/flight-format.md): ``mav0/baro0/data.csv`` with header
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
-from vgnav.errors import VgnavError
+from vgnav.errors import FormatError, VgnavError
 from vgnav.flight import GeodeticOrigin, ns_to_s
 from vgnav.io.csvio import Column, Kind, read_table, write_table
 from vgnav.io.sensor_yaml import baro_yaml_text, read_baro_yaml
@@ -105,11 +106,37 @@ def baro_factor(keys: StateKeys, m: BaroAltitude) -> Any:
 
 # ------------------------------------------------------------------ files
 
+#: Physically possible barometric altitudes above the origin [m]; a sample outside is impossible.
+ALTITUDE_RANGE = (-2_000.0, 20_000.0)
+#: Largest share of impossible samples a file may hold; beyond it the file is refused.
+IMPOSSIBLE_MAX_FRACTION = 0.10
+
+
+def impossible_mask(altitude: np.ndarray) -> np.ndarray:
+    """(N,) bool: altitude samples that are not finite or outside :data:`ALTITUDE_RANGE`."""
+    a = np.asarray(altitude, float)
+    with np.errstate(invalid="ignore"):
+        return ~np.isfinite(a) | (a < ALTITUDE_RANGE[0]) | (a > ALTITUDE_RANGE[1])
+
+
 def read_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """``baro0/data.csv``: ``(stamps_ns (N,) int64, altitude (N,) [m] above the origin's
-    ellipsoidal height)``; stamps strictly increasing."""
-    t = read_table(path, COLUMNS)
-    return t.stamps[:, 0].copy(), t.values[:, 0].copy()
+    ellipsoidal height)``; stamps strictly increasing.
+
+    A few impossible samples (:func:`impossible_mask`) are kept here and dropped, counted
+    and warned about by :func:`measurements`; a file where more than
+    :data:`IMPOSSIBLE_MAX_FRACTION` of them are impossible is an error at the first.
+    """
+    t = read_table(path, COLUMNS, allow_nonfinite=True)
+    alt = t.values[:, 0].copy()
+    bad = impossible_mask(alt)
+    if bad.size and bad.mean() > IMPOSSIBLE_MAX_FRACTION:
+        i = int(np.flatnonzero(bad)[0])
+        raise FormatError(t.path, f"{int(bad.sum())} of {bad.size} altitudes are impossible (first: "
+                                  f"{alt[i]!r}; expected finite and within [{ALTITUDE_RANGE[0]:g}, "
+                                  f"{ALTITUDE_RANGE[1]:g}] m of the origin)", line=int(t.lines[i]),
+                          field="altitude [m]")
+    return t.stamps[:, 0].copy(), alt
 
 
 def read(sensor_dir: str | Path) -> BaroData:
@@ -161,8 +188,12 @@ def measurements(baro: BaroData, ctx: StreamContext) -> list[BaroAltitude]:
         return []
     sigma = baro.sigma if baro.sigma is not None else opts.default_sigma
     tb = ns_to_s(baro.stamps_ns, ctx.t0_ns)
+    bad = impossible_mask(baro.altitude)
+    if bad.any():
+        warnings.warn(f"baro0: {int(bad.sum())} impossible altitude sample(s) dropped (outside "
+                      f"[{ALTITUDE_RANGE[0]:g}, {ALTITUDE_RANGE[1]:g}] m or not finite)")
     return [BaroAltitude(t=float(tb[k]), altitude=float(baro.altitude[k]), sigma=float(sigma))
-            for k in range(tb.size)]
+            for k in range(tb.size) if not bad[k]]
 
 
 # ------------------------------------------------------------------ simulator model
