@@ -75,6 +75,17 @@ def position_covariance_world(pose: gtsam.Pose3, pose_cov: np.ndarray) -> np.nda
     return R @ pose_cov[3:, 3:] @ R.T
 
 
+def yaw_sigma_world(pose: gtsam.Pose3, pose_cov: np.ndarray) -> float:
+    """Standard deviation of the rotation about world up [rad] from a Pose3 marginal.
+
+    The body-tangent rotation covariance maps to world axes as ``R C R^T`` (a right
+    perturbation ``R Exp(w)`` equals ``Exp(R w) R``); its (up, up) entry is the yaw variance.
+    """
+    R = pose.rotation().matrix()
+    c = R @ np.asarray(pose_cov)[:3, :3] @ R.T
+    return float(np.sqrt(c[2, 2])) if c[2, 2] >= 0 else float("nan")
+
+
 class IncrementalBackend:
     """iSAM2 (full history) or GTSAM's IncrementalFixedLagSmoother (``cfg.lag``)."""
 
@@ -267,6 +278,17 @@ class IncrementalBackend:
         except (RuntimeError, IndexError):
             return None
         return position_covariance_world(self.estimate(i).nav.pose(), cov)
+
+    def nav_uncertainty(self, i: int) -> tuple[np.ndarray | None, float | None]:
+        """(world position covariance, yaw sigma [rad]) of a live state i from one marginal."""
+        if self.cfg.lag is not None and X(i) not in self._key_time:
+            return self.position_covariance(i), None
+        try:
+            cov = self._solver.marginalCovariance(X(i))
+        except (RuntimeError, IndexError):
+            return None, None
+        pose = self.estimate(i).nav.pose()
+        return position_covariance_world(pose, cov), yaw_sigma_world(pose, cov)
 
     def finalize(self, iterations: int = 3) -> None:
         """Extra relinearising iterations at the end (full iSAM2 only).

@@ -9,6 +9,7 @@ estimate as known when it was the newest state, before any later data.
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import itertools
 import time
@@ -28,6 +29,7 @@ from vgnav.estimation.backends import (
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
 from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
 from vgnav.estimation.frontend import FrameFrontend, NavPrediction
+from vgnav.estimation.health import HealthTrack, Innovation, covariance_ok, health_track
 from vgnav.estimation.initialize import try_initialize
 from vgnav.estimation.measurements import (
     HeadingFix,
@@ -80,6 +82,8 @@ class RunResult:
         online: the newest state's estimate as known at its time (None for batch).
         stats: counts and per-update timings.
         final_bias: (N, 6) IMU biases of ``final``'s states, [accel (m/s^2), gyro (rad/s)].
+        health_final, health_online: health flags of ``final`` / ``online`` (no ground truth used).
+        innovations: the absolute measurements' innovations against the online prediction.
     """
 
     mode: EstimatorMode
@@ -87,6 +91,9 @@ class RunResult:
     online: Trajectory | None
     stats: RunStats
     final_bias: np.ndarray | None = None
+    health_final: HealthTrack | None = None
+    health_online: HealthTrack | None = None
+    innovations: tuple[Innovation, ...] = ()
 
 
 def _to_trajectory(times: list[float], ests: list[StateEstimate], covs: list[np.ndarray | None] | None
@@ -137,6 +144,12 @@ class _Run:
         self._recorded_newest: int | None = None
         self.pending: list = []
         self._queued = GraphUpdate()
+        # health inputs (no ground truth): absolute aiding, fix innovations, yaw sigma online
+        self.aid_times: list[float] = []
+        self.last_aid = -np.inf
+        self.innovations: list[Innovation] = []
+        self.online_yaw_sigma: list[float] = []
+        self.online_last_aid: list[float] = []
 
     # -- plumbing -----------------------------------------------------------
     def apply(self, upd: GraphUpdate) -> None:
@@ -175,7 +188,13 @@ class _Run:
         self.flush()
         self.online_t.append(self.timeline.state_time[newest])
         self.online_est.append(self.estimate(newest))
-        self.online_cov.append(self.backend.position_covariance(newest) if self.cfg.online_covariance else None)
+        if self.cfg.online_covariance:
+            cov, yaw_sigma = self.backend.nav_uncertainty(newest)
+        else:
+            cov, yaw_sigma = None, None
+        self.online_cov.append(cov)
+        self.online_yaw_sigma.append(np.nan if yaw_sigma is None else yaw_sigma)
+        self.online_last_aid.append(self.last_aid)
 
     # -- measurements -------------------------------------------------------
     def attach(self, m) -> bool:
@@ -204,12 +223,56 @@ class _Run:
                 if shifted is None:
                     return self._not_yet(t_use)
                 m = shifted
+        innovation = self._innovation(m) if isinstance(m, (PositionFix, LandmarkPoseFix)) else None
         i, upd = tl.state_at(t_use, self.estimate)
         if i is None:
             return self._not_yet(t_use)
         tl.add_factor(upd, F.unary_factor(i, m))
         self.apply(upd)
+        if isinstance(m, (PositionFix, LandmarkPoseFix)):
+            self.aid_times.append(float(m.t))
+            self.last_aid = max(self.last_aid, float(m.t))
+            if innovation is not None:
+                self.innovations.append(innovation)
         return True
+
+    def _innovation(self, m) -> Innovation | None:
+        """The position innovation of an absolute measurement against the current estimate.
+
+        Uses the back-end's estimate as it stands (queued changes not flushed, so the
+        run's update pattern is unchanged) and the position covariance of the state at
+        or before the capture time (its growth over the short IMU prediction is ignored).
+        """
+        tl = self.timeline
+        j = bisect.bisect_right(tl.times, m.t) - 1
+        if j < 0:
+            return None
+        try:
+            nav = tl.predict_at(m.t, self.backend.estimate)
+            P = self.backend.position_covariance(tl.chain[j])
+        except (KeyError, RuntimeError, IndexError, ValueError):
+            return None
+        if nav is None or P is None:
+            return None
+        pose = nav.pose()
+        if isinstance(m, PositionFix):
+            arm = np.zeros(3) if m.lever_arm_body is None else np.asarray(m.lever_arm_body)
+            pred = pose.transformFrom(arm)
+            z, R = np.asarray(m.p_world), np.asarray(m.cov)
+            sensor = "position_fix"
+        else:
+            pred = pose.translation()
+            Rm = np.asarray(m.world_T_body)[:3, :3]
+            z, R = np.asarray(m.world_T_body)[:3, 3], Rm @ np.asarray(m.cov)[3:, 3:] @ Rm.T
+            sensor = "landmark_pose"
+        nu = z - pred
+        S = P + R
+        try:
+            nis = float(nu @ np.linalg.solve(S, nu))
+        except np.linalg.LinAlgError:
+            nis = float("inf")
+        return Innovation(t=float(m.t), arrival=float(arrival_time(m)), sensor=sensor,
+                          norm=float(np.linalg.norm(nu)), nis=nis, dof=3)
 
     def _not_yet(self, t: float) -> bool:
         # Future (IMU not there yet): wait; past the horizon: dropped (counted by the timeline).
@@ -395,6 +458,9 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
             run.stats.t_init = t0
             run.stats.t_online_start = t_last
             started = True
+            # the fixes / poses of the initialisation window aid the first states (through the prior)
+            run.aid_times += [float(f.t) for f in fixes_seen + poses_seen]
+            run.last_aid = max(run.last_aid, float(t_last))
             # Measurements already seen are used now, in capture order and before
             # the keyframes up to "now" exist (so none falls behind the horizon).
             # With anchor_first the prior is loose and the fix at t0 is added too.
@@ -422,9 +488,21 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
     order = np.argsort(times)
     bias = np.array([np.r_[ests[k].bias.accelerometer(), ests[k].bias.gyroscope()] for k in order]).reshape(-1, 6)
     online = None
+    innov = tuple(run.innovations)
+    cov_ok_final = None if final.cov_p is None else np.array([covariance_ok(c) for c in final.cov_p])
+    health_final = health_track(final.t, np.array(run.aid_times), causal=False, cov_ok=cov_ok_final,
+                                innovations=innov)
+    health_online = None
     if cfg.mode.online:
         online = _to_trajectory(run.online_t, run.online_est, run.online_cov)
+        order_o = np.argsort(run.online_t)
+        yaw_sig = np.asarray(run.online_yaw_sigma, float)[order_o]
+        cov_ok_on = None if online.cov_p is None else np.array([covariance_ok(c) for c in online.cov_p])
+        last_aid = np.asarray(run.online_last_aid, float)[order_o]
+        health_online = health_track(online.t, np.array(run.aid_times), causal=True, yaw_sigma=yaw_sig,
+                                     cov_ok=cov_ok_on, innovations=innov, last_aid=last_aid)
     run.stats.states = len(tl.state_time)
     run.stats.rebuilds = getattr(run.backend, "rebuilds", 0)
     run.stats.wall_time = time.perf_counter() - wall0
-    return RunResult(mode=cfg.mode, final=final, online=online, stats=run.stats, final_bias=bias)
+    return RunResult(mode=cfg.mode, final=final, online=online, stats=run.stats, final_bias=bias,
+                     health_final=health_final, health_online=health_online, innovations=innov)

@@ -25,7 +25,7 @@ import gtsam
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from vgnav.estimation.backends import position_covariance_world, read_state
+from vgnav.estimation.backends import position_covariance_world, read_state, yaw_sigma_world
 from vgnav.estimation.factors import key_dim
 from vgnav.estimation.timeline import GraphUpdate, StateEstimate
 from vgnav.sensors.base import StateBlock
@@ -188,6 +188,14 @@ class MarginalizingFilter:
         if not self.values.exists(X(i)):
             return self._cache_cov.get(i)
         return position_covariance_world(self.values.atPose3(X(i)), self.covariance([X(i)]))
+
+    def nav_uncertainty(self, i: int) -> tuple[np.ndarray | None, float | None]:
+        """(world position covariance, yaw sigma [rad]) of state i (yaw only while in the window)."""
+        if not self.values.exists(X(i)):
+            return self._cache_cov.get(i), None
+        pose = self.values.atPose3(X(i))
+        cov = self.covariance([X(i)])
+        return position_covariance_world(pose, cov), yaw_sigma_world(pose, cov)
 
     def final_estimates(self, indices: list[int]) -> dict[int, StateEstimate]:
         out = {}
