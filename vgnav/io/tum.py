@@ -9,6 +9,9 @@ TUM format (one pose per line, whitespace separated)::
 and ``qx qy qz qw`` the attitude world_R_body **scalar last (xyzw) on disk**.
 Inside vgnav quaternions are scalar first, so :func:`read_tum` converts
 xyzw -> wxyz and :func:`write_tum` converts wxyz -> xyzw at this boundary.
+:func:`read_tum` accepts finite values only, positions within ±1e7 m and
+quaternions of unit norm (±1e-3); anything else is a FormatError naming the
+file, line and field.
 
 Position-covariance CSV (written by the estimators, read by ``vgnav eval --cov``)::
 
@@ -40,6 +43,12 @@ COV_HEADER = "#t [s],c_xx,c_xy,c_xz,c_yy,c_yz,c_zz"
 # |‖q‖ - 1| above this is a malformed quaternion (TUM files often carry only
 # ~6 significant digits, so exact unit length cannot be demanded).
 QUAT_NORM_TOL = 1e-3
+
+# Largest position component accepted [m]: 10,000 km (beyond any local ENU
+# frame; 1e300 and the like would overflow the error statistics).
+POSITION_LIMIT_M = 1e7
+# Largest covariance entry accepted [m^2] (a sigma of 1e7 m).
+COV_LIMIT_M2 = POSITION_LIMIT_M ** 2
 
 
 def _open_text(path: Path) -> TextIO:
@@ -90,6 +99,15 @@ def _check_time(path: Path, lineno: int, t: float, t_prev: float | None) -> None
                           line=lineno, field="t")
 
 
+def _check_limit(path: Path, lineno: int, row: list[float], fields: tuple[str, ...],
+                 columns: tuple[int, ...], limit: float, unit: str) -> None:
+    for i in columns:
+        if abs(row[i]) > limit:
+            limit_text = f"{limit:.0e}".replace("e+0", "e").replace("e+", "e")
+            raise FormatError(path, f"value {row[i]!r} is out of range (|value| <= {limit_text} {unit})",
+                              line=lineno, field=fields[i])
+
+
 def read_tum(path: str | Path) -> Trajectory:
     """Read a TUM trajectory file.
 
@@ -106,6 +124,7 @@ def read_tum(path: str | Path) -> Trajectory:
 
     Raises:
         FormatError: wrong column count, non-numeric or non-finite field,
+            a position component beyond ±1e7 m (:data:`POSITION_LIMIT_M`),
             non-increasing time, quaternion norm off by more than 1e-3, or no
             poses at all (the message names the file, line and field).
         VgnavError: the file cannot be opened.
@@ -118,6 +137,7 @@ def read_tum(path: str | Path) -> Trajectory:
             row = _parse_row(path, lineno, text.split(), TUM_FIELDS,
                              "t x y z qx qy qz qw")
             _check_time(path, lineno, row[0], t_prev)
+            _check_limit(path, lineno, row, TUM_FIELDS, (1, 2, 3), POSITION_LIMIT_M, "m")
             norm = math.sqrt(sum(c * c for c in row[4:8]))
             if abs(norm - 1.0) > QUAT_NORM_TOL:
                 raise FormatError(path, f"quaternion (qx qy qz qw) has norm {norm:.6g}, "
@@ -174,9 +194,9 @@ def read_cov_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         world ENU frame [m^2].
 
     Raises:
-        FormatError: wrong column count, non-numeric/non-finite value,
-            non-increasing time, a covariance that is not positive definite,
-            or no rows.
+        FormatError: wrong column count, non-numeric/non-finite value, an
+            entry beyond ±1e14 m^2 (:data:`COV_LIMIT_M2`), non-increasing time,
+            a covariance that is not positive definite, or no rows.
         VgnavError: the file cannot be opened.
     """
     path = Path(path)
@@ -188,6 +208,7 @@ def read_cov_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             row = _parse_row(path, lineno, [s.strip() for s in text.split(",")],
                              COV_FIELDS, COV_HEADER.lstrip("#"))
             _check_time(path, lineno, row[0], t_prev)
+            _check_limit(path, lineno, row, COV_FIELDS, (1, 2, 3, 4, 5, 6), COV_LIMIT_M2, "m^2")
             xx, xy, xz, yy, yz, zz = row[1:]
             c = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
             if np.linalg.eigvalsh(c).min() <= 0.0:
