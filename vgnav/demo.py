@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from vgnav.errors import VgnavError
-from vgnav.flight import Flight
-from vgnav.sim import FixParams, Scenario, SimConfig, simulate
+
+if TYPE_CHECKING:
+    from vgnav.flight import Flight
 
 
 @dataclass(frozen=True)
@@ -30,6 +32,8 @@ class DemoConfig:
 
 def demo_flight(cfg: DemoConfig = DemoConfig()) -> Flight:
     """Simulate the demo flight (survey scenario, see docs/simulator.md)."""
+    from vgnav.sim import FixParams, Scenario, SimConfig, simulate  # here: DemoConfig stays cheap to import
+
     if not cfg.duration > 30:
         raise VgnavError(f"demo duration must exceed 30 s, got {cfg.duration}")
     fix = FixParams(rate_hz=cfg.fix_rate, delay_s=cfg.fix_delay, sigma_h=cfg.fix_sigma, sigma_v=cfg.fix_sigma,

@@ -27,9 +27,9 @@ class Progress:
     def __enter__(self) -> "Progress":
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object, *_exc: object) -> None:
         if self.enabled:
-            self._draw(final=True)
+            self._draw(final=exc_type is None)  # an interrupted or failed job shows where it stopped
             self.stream.write("\n")
             self.stream.flush()
 

@@ -5,9 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 
-from vgnav.io.flight_reader import read_flight
-from vgnav.io.flight_summary import format_summary, summarize, summary_to_dict
-
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``info`` subcommand."""
@@ -28,6 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print the summary; returns 0 (errors are raised as VgnavError)."""
+    from vgnav.io.flight_reader import read_flight
+    from vgnav.io.flight_summary import format_summary, summarize, summary_to_dict
+
     flight = read_flight(args.flight, check_images=not args.no_check_images)
     summary = summarize(flight)
     if args.json:

@@ -1,61 +1,71 @@
-"""``vgnav run FLIGHT --mode ... --out DIR``: run estimators over a flight directory."""
+"""``vgnav run FLIGHT --mode ... --out DIR``: run estimators over a flight directory.
+
+Parsing imports nothing heavy; the estimators, the front-ends and Rerun are imported
+when the command runs. Order of work: options checked (argparse), flight read,
+results folder prepared (stale results removed), estimators run, files written,
+``complete.json`` written last (docs/cli.md).
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
-from vgnav.errors import VgnavError
-from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
-from vgnav.estimation.stream import StreamOptions, groundtruth_trajectory
-from vgnav.sensors.baro import BaroOptions
-from vgnav.estimation.timeline import TimelineConfig
-from vgnav.io.flight_reader import read_flight
-from vgnav.pipelines.flight_vision import Baseline, VisionMode, VisionOptions
-from vgnav.progress import Progress
-from vgnav.runner import RunOptions, comparison_table, run_flight, write_outputs
+from vgnav.cli import defaults as D
+from vgnav.cli.options import RATE_HZ, TIME_S, Range, check_number, command_of, number, output_dir, output_file
 
-MODE_CHOICES = [m.value for m in EstimatorMode] + [b.value for b in Baseline] + ["all"]
+MODE_CHOICES = list(D.ESTIMATOR_MODES) + list(D.BASELINES) + ["all"]
+
+LAG_S = Range(0.0, 86400.0, lo_open=True, unit="s")
+FILTER_LAG_S = Range(0.0, 3600.0, unit="s")
 
 
 def add_estimator_options(p: argparse.ArgumentParser) -> None:
     """Options shared by ``run`` and ``demo``."""
-    d = EstimatorConfig()
-    p.add_argument("--delay-policy", choices=[x.value for x in DelayPolicy], default=d.delay_policy.value,
+    p.add_argument("--delay-policy", choices=D.DELAY_POLICIES, default=D.DELAY_POLICY,
                    help="delayed fixes: 'capture' applies each at its capture time (inserting a state), "
                         "'shift-forward' shifts it by the IMU displacement over the delay and applies it on "
                         "arrival (SatLoc's suggestion), 'at-arrival' applies it on arrival as if current "
-                        f"(default: {d.delay_policy.value})")
-    p.add_argument("--keyframe-rate", type=float, default=d.timeline.keyframe_rate_hz, metavar="HZ",
-                   help=f"rate of the keyframe state schedule (default: {d.timeline.keyframe_rate_hz:g})")
-    p.add_argument("--lag", type=float, default=d.fixed_lag, metavar="S",
-                   help=f"window of the fixed-lag smoother in seconds (default: {d.fixed_lag:g})")
-    p.add_argument("--filter-lag", type=float, default=d.filter_lag, metavar="S",
-                   help="window of the EKF-compatible filter in seconds; must exceed the largest fix "
-                        f"delay for --delay-policy capture (default: {d.filter_lag:g})")
-    p.add_argument("--vision", choices=[v.value for v in VisionMode], default=VisionMode.AUTO.value,
+                        f"(default: {D.DELAY_POLICY})")
+    p.add_argument("--keyframe-rate", type=number(RATE_HZ.lo, RATE_HZ.hi, lo_open=True, unit="Hz"),
+                   default=D.KEYFRAME_RATE_HZ, metavar="HZ",
+                   help=f"rate of the keyframe state schedule, in {RATE_HZ} (default: {D.KEYFRAME_RATE_HZ:g})")
+    p.add_argument("--lag", type=number(LAG_S.lo, LAG_S.hi, lo_open=True, unit="s"), default=D.FIXED_LAG_S,
+                   metavar="S", help=f"window of the fixed-lag smoother in seconds, in {LAG_S} "
+                                     f"(default: {D.FIXED_LAG_S:g})")
+    p.add_argument("--filter-lag", type=number(FILTER_LAG_S.lo, FILTER_LAG_S.hi, unit="s"), default=D.FILTER_LAG_S,
+                   metavar="S",
+                   help=f"window of the EKF-compatible filter in seconds, in {FILTER_LAG_S}; must exceed the "
+                        f"largest fix delay for --delay-policy capture (default: {D.FILTER_LAG_S:g})")
+    p.add_argument("--vision", choices=D.VISION_MODES, default="auto",
                    help="camera front-end: 'landmarks' (known landmarks -> COPOSIT poses, VAL), 'satloc' "
                         "(satellite map fixes + homography VO + flow velocity), 'none', or 'auto' (landmarks "
                         "when the flight has landmarks.csv, satloc when flight.yaml names a map; default)")
-    p.add_argument("--fix-until", type=float, default=None, metavar="S",
-                   help="use absolute fixes only before S seconds from the first IMU sample (GNSS denial "
-                        "after that; default: all fixes)")
+    p.add_argument("--fix-until", type=number(TIME_S.lo, TIME_S.hi, unit="s"), default=None, metavar="S",
+                   help=f"use absolute fixes only before S seconds from the first IMU sample, S in {TIME_S} "
+                        "(GNSS denial after that; default: all fixes)")
 
 
-def options_from_args(args: argparse.Namespace, modes: tuple[EstimatorMode, ...]) -> RunOptions:
-    """RunOptions from parsed arguments (validates the numbers)."""
-    for name in ("keyframe_rate", "lag"):
-        if not getattr(args, name) > 0:
-            raise VgnavError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
-    if not args.filter_lag >= 0:
-        raise VgnavError(f"--filter-lag must be >= 0, got {args.filter_lag}")
+def options_from_args(args: argparse.Namespace, modes: tuple):
+    """RunOptions from parsed arguments (validates the numbers again, for hand-made namespaces)."""
+    from vgnav.estimation.config import DelayPolicy, EstimatorConfig
+    from vgnav.estimation.stream import StreamOptions
+    from vgnav.estimation.timeline import TimelineConfig
+    from vgnav.pipelines.flight_vision import VisionMode, VisionOptions
+    from vgnav.runner import RunOptions
+    from vgnav.sensors.baro import BaroOptions
+
+    check_number("--keyframe-rate", "keyframe rate", args.keyframe_rate, RATE_HZ)
+    check_number("--lag", "fixed lag", args.lag, LAG_S)
+    check_number("--filter-lag", "filter lag", args.filter_lag, FILTER_LAG_S)
     base = EstimatorConfig(delay_policy=DelayPolicy(args.delay_policy),
                            timeline=TimelineConfig(keyframe_rate_hz=args.keyframe_rate),
                            fixed_lag=args.lag, filter_lag=args.filter_lag)
     fix_until = getattr(args, "fix_until", None)
-    if fix_until is not None and not fix_until >= 0:
-        raise VgnavError(f"--fix-until must be >= 0 seconds, got {fix_until}")
+    if fix_until is not None:
+        check_number("--fix-until", "fix-until time", fix_until, TIME_S)
     sensors = {"baro": BaroOptions(use=False)} if getattr(args, "no_baro", False) else {}
     stream = StreamOptions(use_fix=not getattr(args, "no_fix", False), fix_until=fix_until, sensors=sensors)
     out = Path(getattr(args, "out", ".") or ".")
@@ -65,6 +75,9 @@ def options_from_args(args: argparse.Namespace, modes: tuple[EstimatorMode, ...]
 
 def parse_modes(text: str) -> tuple:
     """``all`` (the four factor-graph modes) or one mode name (a back-end or a baseline)."""
+    from vgnav.estimation.config import EstimatorMode
+    from vgnav.pipelines.flight_vision import Baseline
+
     if text == "all":
         return tuple(EstimatorMode)
     return (Baseline(text),) if text in {b.value for b in Baseline} else (EstimatorMode(text),)
@@ -77,40 +90,69 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run vgnav's estimators over a flight (measurements in arrival order) and write, per mode, "
                     "DIR/<mode>.tum (final estimate at every state), DIR/<mode>_online.tum (online modes: the "
                     "newest state's estimate as known at that moment), DIR/<mode>[_online]_cov.csv (position "
-                    "covariances) and, with ground truth, DIR/metrics.json; prints a comparison table.")
+                    "covariances) and, with ground truth, DIR/metrics.json; prints a comparison table. Result "
+                    "files of an older run in DIR are removed first; DIR/complete.json is written last.")
     p.add_argument("flight", metavar="FLIGHT", help="flight directory (docs/flight-format.md)")
     p.add_argument("--mode", choices=MODE_CHOICES, default="all",
                    help="batch (whole flight, Levenberg-Marquardt), isam2 (incremental smoother), fixed-lag "
                         "(iSAM2 with a bounded window), filter (EKF-compatible), all (those four; default), or a "
                         "paper baseline: val-ekf (the VAL paper's 9-state COPOSIT EKF; needs cam0 + landmarks) or "
                         "satloc-kf (the SatLoc-Fusion Kalman filter; needs cam0 + a satellite map)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if needed)")
-    p.add_argument("--rerun", metavar="FILE.rrd", default=None,
-                   help="also write a Rerun recording comparing the modes with ground truth")
+    p.add_argument("--out", required=True, type=output_dir, metavar="DIR",
+                   help="output directory: an existing writable directory or one that can be created")
+    p.add_argument("--rerun", type=output_file, metavar="FILE.rrd", default=None,
+                   help="also write a Rerun recording comparing the modes with ground truth (a file path whose "
+                        "folder is writable)")
     p.add_argument("--no-baro", action="store_true", help="ignore the barometer")
     p.add_argument("--no-fix", action="store_true", help="ignore the absolute fixes")
     add_estimator_options(p)
     p.set_defaults(func=run)
 
 
-def run_and_report(flight, opts: RunOptions, out: Path, rerun_path: str | None) -> int:
-    """Run, write outputs, print the table (shared with ``demo``)."""
+def digest_config(opts, **extra) -> dict:
+    """What ``complete.json``'s ``config_digest`` covers: the run options (without the output
+    folder's map-cache path) and ``extra`` (e.g. the flight's path)."""
+    vision = replace(opts.vision, cache_dir=None) if getattr(opts.vision, "cache_dir", None) is not None \
+        else opts.vision
+    return {"run_options": replace(opts, vision=vision), **extra}
+
+
+def run_and_report(flight, opts, out: Path, rerun_path: str | None, *, command: list[str] | None = None,
+                   config=None) -> int:
+    """Prepare ``out``, run, write outputs and ``complete.json``, print the table (shared with ``demo``).
+
+    Args:
+        command: argv recorded in complete.json (default: ``sys.argv``).
+        config: what the config digest covers (default: :func:`digest_config` of ``opts``).
+    """
+    from vgnav.estimation.stream import groundtruth_trajectory
+    from vgnav.io.results_dir import prepare_results_dir, write_complete
+    from vgnav.progress import Progress
+    from vgnav.runner import comparison_table, run_flight, write_outputs
+
+    out = prepare_results_dir(out)
     with Progress(len(opts.modes), "estimating") as bar:
         outcomes = run_flight(flight, opts, progress=lambda _m: bar.update(1))
     written = write_outputs(flight, outcomes, out)
-    gt = groundtruth_trajectory(flight)
-    print(comparison_table(outcomes))
     if rerun_path is not None:
         from vgnav.viz.rerun_log import log_comparison
 
+        gt = groundtruth_trajectory(flight)
         log_comparison(rerun_path, gt, {m.value: (o.result.final, o.result.online) for m, o in outcomes.items()})
         written.append(Path(rerun_path))
-    print(f"wrote {len(written)} files to {out}" + (f" and {rerun_path}" if rerun_path else ""), file=sys.stderr)
+    write_complete(out, command=command if command is not None else list(sys.argv),
+                   config=config if config is not None else digest_config(opts), files=written)
+    print(comparison_table(outcomes))
+    print(f"wrote {len(written)} files to {out}" + (f" and {rerun_path}" if rerun_path else "")
+          + f"; {out / 'complete.json'} marks them complete", file=sys.stderr)
     return 0
 
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``vgnav run``."""
+    from vgnav.io.flight_reader import read_flight
+
     opts = options_from_args(args, parse_modes(args.mode))
     flight = read_flight(args.flight)
-    return run_and_report(flight, opts, Path(args.out), args.rerun)
+    config = digest_config(opts, flight=str(Path(args.flight).resolve()))
+    return run_and_report(flight, opts, Path(args.out), args.rerun, command=command_of(args), config=config)

@@ -5,11 +5,23 @@ from __future__ import annotations
 import argparse
 import math
 from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING
 
+from vgnav.cli import defaults as D
+from vgnav.cli.options import (CAMERA_RATE_HZ, SEED_MAX, SIM_DURATION_S, TIME_S, Range, check_number, number,
+                               output_dir)
 from vgnav.errors import VgnavError
-from vgnav.flight import Flight, GeodeticOrigin, ns_to_s
-from vgnav.progress import Progress
-from vgnav.sim import FixParams, Scenario, SimConfig, default_sensors, simulate
+
+if TYPE_CHECKING:
+    from vgnav.flight import Flight, GeodeticOrigin
+    from vgnav.sim import Scenario, SimConfig
+
+FIX_RATE_HZ = Range(0.0, 200.0, lo_open=True, unit="Hz")  # at most the IMU rate
+FIX_DELAY_S = Range(0.0, 60.0, unit="s")
+FIX_SIGMA_M = Range(0.0, 1e4, lo_open=True, unit="m")
+PROBABILITY = Range(0.0, 1.0)
+SIM_CAMERA_RATE_HZ = Range(0.0, CAMERA_RATE_HZ.hi, unit="Hz")  # 0 = no camera
 
 
 def _outage(text: str) -> tuple[float, float]:
@@ -22,15 +34,14 @@ def _outage(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected START:DURATION in seconds (e.g. 60:30), got {text!r}") from None
-    if not (math.isfinite(start) and math.isfinite(dur) and start >= 0.0 and dur > 0.0):
+    if not (math.isfinite(start) and math.isfinite(dur) and 0.0 <= start <= TIME_S.hi and 0.0 < dur <= TIME_S.hi):
         raise argparse.ArgumentTypeError(
-            f"outage {text!r}: START must be >= 0 and DURATION > 0 seconds")
+            f"outage {text!r}: START must be in {TIME_S} and DURATION in (0, {TIME_S.hi:g}] seconds")
     return start, dur
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand."""
-    fix = FixParams()
     p = subparsers.add_parser(
         "simulate", help="simulate a flight directory with ground truth",
         description="Simulate a flight and write it as a flight directory (EuRoC/ASL layout, "
@@ -38,30 +49,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "position fixes, ground truth (with the true IMU biases) at the IMU stamps, "
                     "and for 'landing' the AFRC helipad landmarks. Same seed => identical "
                     "files. Models and scenarios: docs/simulator.md.")
-    p.add_argument("scenario", metavar="SCENARIO", choices=[s.value for s in Scenario],
+    p.add_argument("scenario", metavar="SCENARIO", choices=D.SCENARIOS,
                    help="'landing': 160 s approach on a 9 deg glideslope onto the AFRC helipad; "
                         "'survey': 6 min lawn-mower mapping flight at 100-300 m, 8-12 m/s")
-    p.add_argument("--out", required=True, metavar="DIR",
+    p.add_argument("--out", required=True, type=output_dir, metavar="DIR",
                    help="output flight directory (must not exist or be empty, unless --overwrite)")
     p.add_argument("--seed", type=int, default=0, metavar="N",
-                   help="random seed, a non-negative integer (default: 0)")
+                   help=f"random seed, an integer in [0, {SEED_MAX}] (default: 0)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="flight length in seconds (default: the scenario's, landing 160, survey "
-                        "360; a shorter landing is cut short, a longer one rests on the pad)")
-    p.add_argument("--fix-rate", type=float, default=fix.rate_hz, metavar="HZ",
-                   help=f"absolute fix capture rate in Hz (default: {fix.rate_hz:g})")
-    p.add_argument("--fix-delay", type=float, default=fix.delay_s, metavar="S",
-                   help=f"fix latency, arrival = capture + delay, in seconds "
-                        f"(default: {fix.delay_s:g})")
-    p.add_argument("--fix-sigma", type=float, default=fix.sigma_h, metavar="M",
-                   help=f"horizontal (east/north) fix noise std in metres "
-                        f"(default: {fix.sigma_h:g})")
-    p.add_argument("--fix-sigma-up", type=float, default=fix.sigma_v, metavar="M",
-                   help=f"vertical fix noise std in metres (default: {fix.sigma_v:g})")
-    p.add_argument("--fix-outlier-rate", type=float, default=fix.outlier_rate, metavar="P",
+                   help=f"flight length in seconds, in {SIM_DURATION_S} (default: the scenario's, landing "
+                        "160, survey 360; a shorter landing is cut short, a longer one rests on the pad)")
+    p.add_argument("--fix-rate", type=float, default=D.FIX_RATE_HZ, metavar="HZ",
+                   help=f"absolute fix capture rate in Hz, in {FIX_RATE_HZ} (default: {D.FIX_RATE_HZ:g})")
+    p.add_argument("--fix-delay", type=number(FIX_DELAY_S.lo, FIX_DELAY_S.hi, unit="s"), default=D.FIX_DELAY_S,
+                   metavar="S", help=f"fix latency, arrival = capture + delay, in seconds, in {FIX_DELAY_S} "
+                                     f"(default: {D.FIX_DELAY_S:g})")
+    p.add_argument("--fix-sigma", type=number(FIX_SIGMA_M.lo, FIX_SIGMA_M.hi, lo_open=True, unit="m"),
+                   default=D.FIX_SIGMA_H_M, metavar="M",
+                   help=f"horizontal (east/north) fix noise std in metres, in {FIX_SIGMA_M} "
+                        f"(default: {D.FIX_SIGMA_H_M:g})")
+    p.add_argument("--fix-sigma-up", type=number(FIX_SIGMA_M.lo, FIX_SIGMA_M.hi, lo_open=True, unit="m"),
+                   default=D.FIX_SIGMA_V_M, metavar="M",
+                   help=f"vertical fix noise std in metres, in {FIX_SIGMA_M} (default: {D.FIX_SIGMA_V_M:g})")
+    p.add_argument("--fix-outlier-rate", type=float, default=D.FIX_OUTLIER_RATE, metavar="P",
                    help="probability in [0, 1] that a fix is an outlier displaced by "
-                        f"{fix.outlier_magnitude:g} m in a random direction "
-                        f"(default: {fix.outlier_rate:g})")
+                        f"{D.FIX_OUTLIER_MAGNITUDE_M:g} m in a random direction "
+                        f"(default: {D.FIX_OUTLIER_RATE:g})")
     p.add_argument("--fix-outage", type=_outage, action="append", default=[],
                    metavar="START:DURATION",
                    help="no fixes captured in [START, START+DURATION) seconds from the start; "
@@ -69,9 +82,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--noise-free", action="store_true",
                    help="perfect sensors: no IMU noise or biases, exact baro and fixes "
                         "(nominal sigma 0.01 m), no outliers; delays and outages still apply")
-    p.add_argument("--camera-rate", type=float, default=None, metavar="HZ",
-                   help="camera frame rate in Hz (default: landing 30 (forward camera), survey 10 "
-                        "(downward camera)); frames are written as mav0/cam0 (EuRoC layout)")
+    p.add_argument("--camera-rate", type=number(0.0, CAMERA_RATE_HZ.hi, unit="Hz"), default=None, metavar="HZ",
+                   help=f"camera frame rate in Hz, in {SIM_CAMERA_RATE_HZ}, 0 = no camera (default: landing 30 "
+                        "(forward camera), survey 10 (downward camera)); frames are written as mav0/cam0 "
+                        "(EuRoC layout)")
     p.add_argument("--resolution", default=None, metavar="WxH",
                    help="camera resolution in pixels (default: landing 1024x540 with the paper's "
                         "84 x 44.3 deg field of view, whose RED camera is 4096x2160; survey 640x480)")
@@ -90,7 +104,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
-    """The :class:`SimConfig` the arguments describe (raises VgnavError on bad values)."""
+    """The :class:`SimConfig` the arguments describe (raises VgnavError on bad values, before any work)."""
+    from vgnav.sim import FixParams, Scenario, SimConfig
+
+    if not (isinstance(args.seed, int) and 0 <= args.seed <= SEED_MAX):
+        raise VgnavError(f"--seed: seed must be an integer in [0, {SEED_MAX}], got {args.seed}")
+    if args.duration is not None:
+        check_number("--duration", "duration", args.duration, SIM_DURATION_S)
+    check_number("--fix-rate", "fix rate", args.fix_rate, FIX_RATE_HZ)
+    check_number("--fix-outlier-rate", "fix outlier rate", args.fix_outlier_rate, PROBABILITY)
     fix = replace(FixParams(), rate_hz=args.fix_rate, delay_s=args.fix_delay,
                   sigma_h=args.fix_sigma, sigma_v=args.fix_sigma_up,
                   outlier_rate=args.fix_outlier_rate, outages=tuple(args.fix_outage))
@@ -100,6 +122,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 
 def format_summary(flight: Flight, config: SimConfig, out: str) -> str:
     """A few lines describing the written flight."""
+    from vgnav.flight import ns_to_s
+
     imu, baro, fix = flight.imu, flight.sensor("baro"), flight.fix
     lines = [
         f"simulated '{config.scenario.value}' -> {out}",
@@ -129,6 +153,7 @@ def format_summary(flight: Flight, config: SimConfig, out: str) -> str:
 
 def camera_from_args(args: argparse.Namespace, scenario: Scenario, origin: GeodeticOrigin | None = None):
     """The camera generator the arguments ask for, or None (raises VgnavError on bad values)."""
+    from vgnav.sim import Scenario
     from vgnav.sim.camera_sim import parse_resolution
 
     if args.map is not None and (scenario is not Scenario.SURVEY or args.no_camera):
@@ -156,6 +181,7 @@ def camera_from_args(args: argparse.Namespace, scenario: Scenario, origin: Geode
 
 def map_centre_origin(map_dir: str, alt: float) -> GeodeticOrigin:
     """The centre of a tiles.csv map as the world origin (ellipsoidal height ``alt``)."""
+    from vgnav.flight import GeodeticOrigin
     from vgnav.maps.tiles import read_tiles
 
     tiles = read_tiles(map_dir).tiles
@@ -164,11 +190,28 @@ def map_centre_origin(map_dir: str, alt: float) -> GeodeticOrigin:
     return GeodeticOrigin(lat=0.5 * (min(lat) + max(lat)), lon=0.5 * (min(lon) + max(lon)), alt=float(alt))
 
 
+def check_target(out: str | Path, overwrite: bool) -> None:
+    """Refuse, before simulating, an output that :func:`~vgnav.io.flight_writer.write_flight` would refuse."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise VgnavError(f"{out}: exists and is not a directory; cannot write a flight there")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise VgnavError(f"{out}: directory exists and is not empty; choose another output "
+                             "or allow overwriting (--overwrite)")
+        if not ((out / "mav0").is_dir() or (out / "flight.yaml").is_file()):
+            raise VgnavError(f"{out}: refusing to overwrite a non-empty directory that is not a "
+                             "flight (no mav0/ or flight.yaml in it)")
+
+
 def run(args: argparse.Namespace) -> int:
     """Simulate and write the flight; prints a summary. Returns 0."""
     from vgnav.io.flight_writer import write_flight
+    from vgnav.progress import Progress
+    from vgnav.sim import default_sensors, simulate
 
     config = config_from_args(args)
+    check_target(args.out, args.overwrite)
     if args.map is not None:
         from vgnav.sim.scenarios import SURVEY_ORIGIN
 
