@@ -82,3 +82,12 @@ def test_outage_is_dead_reckoning_in_every_mode() -> None:
             assert dr[track.t > 24.0].all()
             assert all(("aided" in f) != ("dead_reckoning" in f) for f in track.flags)
         assert len(r.innovations) >= 15 and all(np.isfinite(i.nis) for i in r.innovations)
+
+
+def test_fault_events_flag_the_states_around_them() -> None:
+    from vgnav.estimation.health import FaultEvent
+    t = np.arange(0.0, 10.0, 1.0)
+    ev = FaultEvent(kind="imu_clip", t_start=3.2, t_end=3.7, count=100)
+    h = health_track(t, t, causal=True, faults=(ev,))
+    assert [("fault_imu_clip" in f) for f in h.flags] == [k in (3, 4) for k in range(10)]
+    assert h.counts()["fault_imu_clip"] == 2 and ev.flag == "fault_imu_clip"

@@ -29,7 +29,7 @@ from vgnav.estimation.backends import (
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
 from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
 from vgnav.estimation.frontend import FrameFrontend, NavPrediction
-from vgnav.estimation.health import HealthTrack, Innovation, covariance_ok, health_track
+from vgnav.estimation.health import FaultEvent, HealthTrack, Innovation, covariance_ok, health_track
 from vgnav.estimation.initialize import try_initialize
 from vgnav.estimation.measurements import (
     HeadingFix,
@@ -49,12 +49,15 @@ class MeasurementStream:
     Attributes:
         imu_t: (N,) IMU times [s]. imu_gyro, imu_accel: (N, 3) in the IMU frame.
         measurements: every non-IMU measurement.
+        faults: faults found in the data before estimation (IMU gaps, clipping, dropped
+            samples, duplicate fixes, ...): they become ``fault_<kind>`` health flags.
     """
 
     imu_t: np.ndarray
     imu_gyro: np.ndarray
     imu_accel: np.ndarray
     measurements: tuple = ()
+    faults: tuple[FaultEvent, ...] = ()
 
 
 @dataclass
@@ -84,6 +87,7 @@ class RunResult:
         final_bias: (N, 6) IMU biases of ``final``'s states, [accel (m/s^2), gyro (rad/s)].
         health_final, health_online: health flags of ``final`` / ``online`` (no ground truth used).
         innovations: the absolute measurements' innovations against the online prediction.
+        faults: every fault event (the stream's and those found while estimating).
     """
 
     mode: EstimatorMode
@@ -94,6 +98,7 @@ class RunResult:
     health_final: HealthTrack | None = None
     health_online: HealthTrack | None = None
     innovations: tuple[Innovation, ...] = ()
+    faults: tuple[FaultEvent, ...] = ()
 
 
 def _to_trajectory(times: list[float], ests: list[StateEstimate], covs: list[np.ndarray | None] | None
@@ -150,6 +155,7 @@ class _Run:
         self.innovations: list[Innovation] = []
         self.online_yaw_sigma: list[float] = []
         self.online_last_aid: list[float] = []
+        self.faults: list[FaultEvent] = []  # detected while estimating (gated streams, resets, ...)
 
     # -- plumbing -----------------------------------------------------------
     def apply(self, upd: GraphUpdate) -> None:
@@ -490,8 +496,9 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
     online = None
     innov = tuple(run.innovations)
     cov_ok_final = None if final.cov_p is None else np.array([covariance_ok(c) for c in final.cov_p])
+    faults = tuple(stream.faults) + tuple(run.faults)
     health_final = health_track(final.t, np.array(run.aid_times), causal=False, cov_ok=cov_ok_final,
-                                innovations=innov)
+                                innovations=innov, faults=faults)
     health_online = None
     if cfg.mode.online:
         online = _to_trajectory(run.online_t, run.online_est, run.online_cov)
@@ -500,9 +507,10 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
         cov_ok_on = None if online.cov_p is None else np.array([covariance_ok(c) for c in online.cov_p])
         last_aid = np.asarray(run.online_last_aid, float)[order_o]
         health_online = health_track(online.t, np.array(run.aid_times), causal=True, yaw_sigma=yaw_sig,
-                                     cov_ok=cov_ok_on, innovations=innov, last_aid=last_aid)
+                                     cov_ok=cov_ok_on, innovations=innov, last_aid=last_aid, faults=faults)
     run.stats.states = len(tl.state_time)
     run.stats.rebuilds = getattr(run.backend, "rebuilds", 0)
     run.stats.wall_time = time.perf_counter() - wall0
     return RunResult(mode=cfg.mode, final=final, online=online, stats=run.stats, final_bias=bias,
-                     health_final=health_final, health_online=health_online, innovations=innov)
+                     health_final=health_final, health_online=health_online, innovations=innov,
+                     faults=faults)

@@ -68,6 +68,29 @@ class HealthConfig:
 
 
 @dataclass(frozen=True)
+class FaultEvent:
+    """A detected fault: every state in [t_start, t_end] carries ``fault_<kind>``.
+
+    Attributes:
+        kind: short lower-case name (``imu_clip``, ``imu_gap``, ``baro``, ``time_offset``, ...).
+        t_start, t_end: the affected interval on the estimator clock [s] (t_end >= t_start).
+        count: how many samples / measurements it concerns.
+        detail: one human-readable line (what was seen, what was done).
+    """
+
+    kind: str
+    t_start: float
+    t_end: float
+    count: int = 1
+    detail: str = ""
+
+    @property
+    def flag(self) -> str:
+        """The health flag this fault sets."""
+        return f"fault_{self.kind}"
+
+
+@dataclass(frozen=True)
 class Innovation:
     """One measurement's innovation against the estimator's prediction at its capture time.
 
@@ -183,7 +206,7 @@ def inconsistent_after(innovations: list[Innovation] | tuple[Innovation, ...], t
 def health_track(t_states: np.ndarray, aid_times: np.ndarray, *, causal: bool,
                  yaw_sigma: np.ndarray | None = None, cov_ok: np.ndarray | None = None,
                  innovations: tuple[Innovation, ...] = (), cfg: HealthConfig = HealthConfig(),
-                 last_aid: np.ndarray | None = None) -> HealthTrack:
+                 last_aid: np.ndarray | None = None, faults: tuple[FaultEvent, ...] = ()) -> HealthTrack:
     """Flags of each state of a trajectory (see the module docstring for the rules).
 
     Args:
@@ -197,6 +220,9 @@ def health_track(t_states: np.ndarray, aid_times: np.ndarray, *, causal: bool,
         last_aid: (N,) online only: capture time of the newest aiding measurement the
             estimator had *applied* when it produced each state [s] (-inf: none); a delayed
             fix counts from its arrival on. None: from ``aid_times`` alone.
+        faults: detected faults; states inside an event's interval (widened to the
+            nearest state on each side, so a fault between two states still marks them)
+            carry its ``fault_<kind>`` flag.
     """
     t = np.asarray(t_states, float)
     if last_aid is not None:
@@ -212,6 +238,14 @@ def health_track(t_states: np.ndarray, aid_times: np.ndarray, *, causal: bool,
         first = int(np.argmax(known)) if known.any() else t.size
         init[:first] = True
     bad_cov = np.zeros(t.shape, bool) if cov_ok is None else ~np.asarray(cov_ok, bool)
+    fault_flags: list[set[str]] = [set() for _ in range(t.size)]
+    for ev in faults:
+        if t.size == 0:
+            break
+        lo = max(int(np.searchsorted(t, ev.t_start, side="right")) - 1, 0)
+        hi = min(int(np.searchsorted(t, ev.t_end, side="left")), t.size - 1)
+        for k in range(lo, hi + 1):
+            fault_flags[k].add(ev.flag)
     flags = []
     for k in range(t.size):
         f = {HealthFlag.AIDED.value if unaided[k] <= window else HealthFlag.DEAD_RECKONING.value}
@@ -219,6 +253,7 @@ def health_track(t_states: np.ndarray, aid_times: np.ndarray, *, causal: bool,
             f.add(HealthFlag.INIT.value)
         if bad_cov[k] or bad_nis[k]:
             f.add(HealthFlag.INCONSISTENT.value)
+        f |= fault_flags[k]
         flags.append(frozenset(f))
     return HealthTrack(t=t, flags=tuple(flags), seconds_unaided=unaided)
 
