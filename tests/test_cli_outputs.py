@@ -247,7 +247,8 @@ def test_run_replaces_stale_results_and_writes_complete_last(flight, tmp_path, c
     assert doc["command"][:2] == ["vgnav", "run"] and "--mode" in doc["command"]
     assert len(doc["config_digest"]) == 64 and doc["vgnav_version"]
     assert doc["finished_utc"].endswith("Z")
-    results = {"filter.tum", "filter_cov.csv", "filter_online.tum", "filter_online_cov.csv", "metrics.json"}
+    results = {"filter.tum", "filter_cov.csv", "filter_online.tum", "filter_online_cov.csv", "filter_health.csv",
+               "filter_online_health.csv", "filter_innovations.csv", "metrics.json"}
     assert names - KEPT == results | {COMPLETE_JSON}
     assert set(doc["files"]) == results | {str((tmp_path / "cmp.rrd").resolve())}
     assert json.loads((out / "metrics.json").read_text())["filter"]["final"] is not None  # rewritten, not stale
@@ -273,7 +274,7 @@ def test_failure_while_writing_leaves_no_complete_json(flight, tmp_path, capsys,
     monkeypatch.setattr(vgnav.runner, "write_cov_csv", disk_full)  # after filter.tum, before metrics.json
     rc = main(_run(flight, out))
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 3 and len(err) == 1 and "No space left on device" in err[0]
+    assert rc == 1 and len(err) == 1 and "No space left on device" in err[0]
     assert not (out / COMPLETE_JSON).exists() and not is_complete(out)
     assert not (out / "metrics.json").exists()       # the stale one is gone, no new one was written
     assert not (out / "batch.tum").exists()

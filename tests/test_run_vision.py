@@ -34,14 +34,14 @@ def test_resolve_vision(landing_dir, tmp_path):
 
 
 def test_run_val_ekf_and_filter_with_landmarks(landing_dir, tmp_path, capsys):
-    out = tmp_path / "res"
-    assert main(["run", str(landing_dir), "--mode", "val-ekf", "--out", str(out), "--fix-until", "25"]) == 0
+    out, out_val = tmp_path / "res", tmp_path / "res-val"  # a run replaces an older run's files in its DIR
+    assert main(["run", str(landing_dir), "--mode", "val-ekf", "--out", str(out_val), "--fix-until", "25"]) == 0
     assert main(["run", str(landing_dir), "--mode", "filter", "--out", str(out), "--fix-until", "25"]) == 0
     table = capsys.readouterr().out
     assert "filter" in table
     fl = read_flight(landing_dir)
     gt_t = (fl.groundtruth.stamps_ns - fl.t0_ns) / 1e9
-    val = read_tum(out / "val-ekf.tum")  # the paper's EKF: written, finite (its accuracy is the experiment's)
+    val = read_tum(out_val / "val-ekf.tum")  # the paper's EKF: written, finite (its accuracy is the experiment's)
     assert len(val) > 100 and np.all(np.isfinite(val.p))
     for name in ("filter_online",):
         est = read_tum(out / f"{name}.tum")

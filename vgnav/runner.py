@@ -16,9 +16,12 @@ import numpy as np
 from vgnav.errors import VgnavError
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
 from vgnav.estimation.driver import RunResult, run_estimator
+from vgnav.estimation.health import VOCABULARY, HealthFlag, HealthTrack, covariance_ok, health_track
+from vgnav.estimation.measurements import LandmarkPoseFix, PositionFix
 from vgnav.estimation.stream import StreamOptions, flight_stream, groundtruth_trajectory
 from vgnav.flight import NS_PER_S, Flight
 from vgnav.io.atomic import atomic_path
+from vgnav.io.health_csv import write_health_csv, write_innovations_csv
 from vgnav.io.tum import write_cov_csv, write_tum
 from vgnav.metrics.align import Alignment
 from vgnav.metrics.evaluate import EvalReport, evaluate
@@ -97,6 +100,7 @@ def run_flight(flight: Flight, opts: RunOptions = RunOptions(), progress=None, *
                 res = run_estimator(stream, cfg, frontends=frontends_for(ctx))
         except ValueError as exc:
             raise VgnavError(f"{flight.name}: {mode.value}: {exc}") from exc
+        res = with_health(res, stream)
         out[mode] = ModeOutcome(res, _evaluate(res.final, gt),
                                 None if res.online is None else _evaluate(res.online, gt))
         if progress is not None:
@@ -104,20 +108,67 @@ def run_flight(flight: Flight, opts: RunOptions = RunOptions(), progress=None, *
     return out
 
 
+def with_health(res: RunResult, stream) -> RunResult:
+    """``res`` with health tracks: a baseline filter's result gets them from the stream's
+    absolute measurements and its covariances (the factor-graph modes compute their own)."""
+    if res.health_final is not None and (res.online is None or res.health_online is not None):
+        return res
+    aids = np.array([m.t for m in stream.measurements if isinstance(m, (PositionFix, LandmarkPoseFix))])
+
+    def track(traj: Trajectory | None, causal: bool) -> HealthTrack | None:
+        if traj is None:
+            return None
+        ok = None if traj.cov_p is None else np.array([covariance_ok(c) for c in traj.cov_p])
+        return health_track(traj.t, aids, causal=causal, cov_ok=ok, faults=tuple(stream.faults))
+
+    return replace(res, health_final=res.health_final or track(res.final, False),
+                   health_online=res.health_online or track(res.online, True))
+
+
+def inconsistent_outputs(outcomes: dict) -> list[str]:
+    """Names of the outputs (``<mode>`` / ``<mode>_online``) with any ``inconsistent`` state."""
+    bad = []
+    for mode, oc in outcomes.items():
+        for suffix, tr in (("", oc.result.health_final), ("_online", oc.result.health_online)):
+            if tr is not None and tr.any_flag(HealthFlag.INCONSISTENT.value):
+                bad.append(f"{mode.value}{suffix}")
+    return bad
+
+
+def health_summary(track: HealthTrack | None) -> str:
+    """A short health cell for the table: the worst condition and its share of states."""
+    if track is None or not track.flags:
+        return "-"
+    n = len(track.flags)
+    c = track.counts()
+    faults = sorted({k[len("fault_"):] for f in track.flags for k in f if k.startswith("fault_")})
+    if c[HealthFlag.INCONSISTENT.value]:
+        return f"INCONSISTENT {100 * c[HealthFlag.INCONSISTENT.value] / n:.0f}%"
+    if faults:
+        return "fault " + ",".join(faults)
+    if c[HealthFlag.DEAD_RECKONING.value]:
+        return f"dr {100 * c[HealthFlag.DEAD_RECKONING.value] / n:.0f}%"
+    if c[HealthFlag.INIT.value]:
+        return f"init {100 * c[HealthFlag.INIT.value] / n:.0f}%"
+    return "ok"
+
+
 def _abs_times(traj: Trajectory, t0_ns: int) -> Trajectory:
     return replace(traj, t=traj.t + t0_ns / NS_PER_S)
 
 
 def write_outputs(flight: Flight, outcomes: dict[EstimatorMode, ModeOutcome], out_dir: str | Path) -> list[Path]:
-    """Write ``<mode>.tum``, ``<mode>_online.tum``, ``<mode>_cov.csv``, ``<mode>_online_cov.csv``
-    and ``metrics.json`` (with ground truth) into ``out_dir``. Returns the written paths."""
+    """Write ``<mode>.tum``, ``<mode>_online.tum``, ``<mode>_cov.csv``, ``<mode>_online_cov.csv``,
+    ``<mode>[_online]_health.csv``, ``<mode>_innovations.csv`` and ``metrics.json`` into
+    ``out_dir``. Returns the written paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     t0 = flight.t0_ns
     for mode, oc in outcomes.items():
         name = mode.value
-        for suffix, traj in (("", oc.result.final), ("_online", oc.result.online)):
+        res = oc.result
+        for suffix, traj, health in (("", res.final, res.health_final), ("_online", res.online, res.health_online)):
             if traj is None:
                 continue
             ta = _abs_times(traj, t0)
@@ -126,7 +177,13 @@ def write_outputs(flight: Flight, outcomes: dict[EstimatorMode, ModeOutcome], ou
             if traj.cov_p is not None:
                 write_cov_csv(out / f"{name}{suffix}_cov.csv", ta.t, traj.cov_p)
                 written.append(out / f"{name}{suffix}_cov.csv")
-    if any(oc.final_report is not None for oc in outcomes.values()):
+            if health is not None:
+                write_health_csv(out / f"{name}{suffix}_health.csv", health, t0)
+                written.append(out / f"{name}{suffix}_health.csv")
+        if res.innovations:
+            write_innovations_csv(out / f"{name}_innovations.csv", res.innovations, t0)
+            written.append(out / f"{name}_innovations.csv")
+    if outcomes:
         metrics = metrics_dict(outcomes)
         path = out / "metrics.json"
         with atomic_path(path) as tmp:
@@ -155,14 +212,33 @@ def metrics_dict(outcomes: dict[EstimatorMode, ModeOutcome]) -> dict:
             "wall_time_s": st.wall_time,
             "update_ms_median": float(np.median(ut)) if ut.size else None,
             "update_ms_p95": float(np.percentile(ut, 95)) if ut.size else None,
+            "health": {"vocabulary": list(VOCABULARY),
+                       "final": _counts(oc.result.health_final),
+                       "online": _counts(oc.result.health_online),
+                       "faults": [{"kind": e.kind, "t_start_s": e.t_start, "t_end_s": e.t_end,
+                                   "count": e.count, "detail": e.detail} for e in oc.result.faults]},
+            "innovations": _innovation_stats(oc.result),
         }
     return out
+
+
+def _counts(track: HealthTrack | None) -> dict | None:
+    if track is None:
+        return None
+    return {"states": len(track.flags), **track.counts()}
+
+
+def _innovation_stats(res: RunResult) -> dict:
+    nis = np.array([m.nis for m in res.innovations if np.isfinite(m.nis)])
+    return {"count": len(res.innovations), "accepted": sum(bool(m.accepted) for m in res.innovations),
+            "nis_mean": float(nis.mean()) if nis.size else None,
+            "nis_median": float(np.median(nis)) if nis.size else None}
 
 
 def comparison_table(outcomes: dict[EstimatorMode, ModeOutcome]) -> str:
     """Plain-text comparison of the modes (RMSE = SatLoc's MLE; success = share of length under 25 m)."""
     head = (f"{'mode':<10} {'final RMSE':>10} {'final max':>9} {'online RMSE':>11} {'online max':>10} "
-            f"{'success':>7} {'NEES':>6} {'states':>6} {'upd ms':>6} {'time s':>6}")
+            f"{'success':>7} {'NEES':>6} {'states':>6} {'upd ms':>6} {'time s':>6}  health")
     lines = [head, "-" * len(head)]
 
     def f(x: float | None, w: int, p: int = 2) -> str:
@@ -178,11 +254,13 @@ def comparison_table(outcomes: dict[EstimatorMode, ModeOutcome]) -> str:
             f"{mode.value:<10} {f(fr.raw.rmse if fr else None, 10)} {f(fr.raw.max if fr else None, 9)} "
             f"{f(orp.raw.rmse if orp else None, 11)} {f(orp.raw.max if orp else None, 10)} {f(succ, 6, 1)}% "
             f"{f(nees, 6)} {st.states:>6} {f(float(np.median(st.update_times)) * 1e3 if st.update_times else None, 6)} "
-            f"{f(st.wall_time, 6, 1)}")
+            f"{f(st.wall_time, 6, 1)}  {health_summary(oc.result.health_online or oc.result.health_final)}")
     lines.append("RMSE = SatLoc's MLE [m]; success = share of path length with error < 25 m and NEES = mean "
-                 "position NEES (3 dof, ideal 3), both of the online estimate where a mode has one")
+                 "position NEES (3 dof, ideal 3), both of the online estimate where a mode has one; "
+                 "health = worst flag of that estimate without ground truth (INCONSISTENT > fault > dr = dead "
+                 "reckoning > init) and its share of states")
     return "\n".join(lines)
 
 
 __all__ = ["RunOptions", "ModeOutcome", "run_flight", "write_outputs", "comparison_table", "metrics_dict",
-           "estimator_config", "DelayPolicy"]
+           "estimator_config", "DelayPolicy", "with_health", "inconsistent_outputs", "health_summary"]

@@ -105,6 +105,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "folder is writable)")
     p.add_argument("--no-baro", action="store_true", help="ignore the barometer")
     p.add_argument("--no-fix", action="store_true", help="ignore the absolute fixes")
+    p.add_argument("--strict", action="store_true",
+                   help="exit with status 3 when any output is flagged 'inconsistent' (its errors exceed its own "
+                        "covariance, or a covariance is not positive definite); the files are written either way. "
+                        "Dead reckoning alone is not a failure")
     add_estimator_options(p)
     p.set_defaults(func=run)
 
@@ -118,17 +122,21 @@ def digest_config(opts, **extra) -> dict:
 
 
 def run_and_report(flight, opts, out: Path, rerun_path: str | None, *, command: list[str] | None = None,
-                   config=None) -> int:
+                   config=None, strict: bool = False) -> int:
     """Prepare ``out``, run, write outputs and ``complete.json``, print the table (shared with ``demo``).
 
     Args:
         command: argv recorded in complete.json (default: ``sys.argv``).
         config: what the config digest covers (default: :func:`digest_config` of ``opts``).
+        strict: return 3 when an output is flagged inconsistent.
+
+    Returns:
+        0, or 3 under ``strict`` with an inconsistent output (a warning line names them either way).
     """
     from vgnav.estimation.stream import groundtruth_trajectory
     from vgnav.io.results_dir import prepare_results_dir, write_complete
     from vgnav.progress import Progress
-    from vgnav.runner import comparison_table, run_flight, write_outputs
+    from vgnav.runner import comparison_table, inconsistent_outputs, run_flight, write_outputs
 
     out = prepare_results_dir(out)
     with Progress(len(opts.modes), "estimating") as bar:
@@ -145,6 +153,12 @@ def run_and_report(flight, opts, out: Path, rerun_path: str | None, *, command: 
     print(comparison_table(outcomes))
     print(f"wrote {len(written)} files to {out}" + (f" and {rerun_path}" if rerun_path else "")
           + f"; {out / 'complete.json'} marks them complete", file=sys.stderr)
+    bad = inconsistent_outputs(outcomes)
+    if bad:
+        print(f"warning: inconsistent estimate (errors larger than its covariance says, or a covariance not "
+              f"positive definite) in {', '.join(bad)}: see DIR/<name>_health.csv", file=sys.stderr)
+        if strict:
+            return 3
     return 0
 
 
@@ -155,4 +169,5 @@ def run(args: argparse.Namespace) -> int:
     opts = options_from_args(args, parse_modes(args.mode))
     flight = read_flight(args.flight)
     config = digest_config(opts, flight=str(Path(args.flight).resolve()))
-    return run_and_report(flight, opts, Path(args.out), args.rerun, command=command_of(args), config=config)
+    return run_and_report(flight, opts, Path(args.out), args.rerun, command=command_of(args), config=config,
+                          strict=bool(getattr(args, "strict", False)))

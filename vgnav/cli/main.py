@@ -25,7 +25,7 @@ from vgnav.errors import VgnavError
 COMMANDS = ("simulate", "info", "eval", "run", "demo", "afrc_landing", "satloc_survey")
 
 EXIT_USAGE = 2
-EXIT_SYSTEM = 3
+EXIT_SYSTEM = 1  # 3 is --strict's "an output is inconsistent" (docs/cli.md)
 EXIT_INTERRUPTED = 130
 
 
