@@ -33,10 +33,20 @@ _DESIGN_STEP_S = 0.01  # integration grid of the time-domain designs [s]
 
 
 class Scenario(enum.Enum):
-    """Which flight to simulate (the CLI's ``SCENARIO`` argument is the value)."""
+    """Which flight to simulate (the CLI's ``SCENARIO`` argument is the value).
+
+    ``LANDING`` and ``SURVEY`` are the paper experiments' flights (below); the other
+    members are the robustness families of :mod:`vgnav.sim.families`.
+    """
 
     LANDING = "landing"
     SURVEY = "survey"
+    FIGURE8 = "figure8"                    # survey figure-8 at 15 m/s after a 10 s hover
+    LAWNMOWER = "lawnmower"                # multirotor stop-and-go lawn-mower, yaw turned while hovering
+    HOVER_THEN_GO = "hover-then-go"        # 20 s hover, then 8 m/s round a square
+    SLOW_APPROACH = "slow-approach"        # descending approach to the AFRC pad at 0.5-2 m/s
+    SIDE_FLIGHT = "side-flight"            # crabbing (yaw != course) round a square, then a slow yaw spin
+    AGGRESSIVE_TURNS = "aggressive-turns"  # racetrack of 2-3 g turns, slalom and sprints
 
 
 def smootherstep(x: np.ndarray) -> np.ndarray:
@@ -232,16 +242,34 @@ def _survey_design(geo: SurveyGeometry, t: np.ndarray) -> tuple[np.ndarray, np.n
 # --------------------------------------------------------------------------- public
 
 
+def _family(scenario: Scenario):
+    """(geometry, design function) of a robustness family (:mod:`vgnav.sim.families`)."""
+    from vgnav.sim import families as F
+
+    return {
+        Scenario.FIGURE8: (F.FIGURE8, F.figure8_design),
+        Scenario.LAWNMOWER: (F.LAWNMOWER, F.lawnmower_design),
+        Scenario.HOVER_THEN_GO: (F.HOVER_THEN_GO, F.hover_then_go_design),
+        Scenario.SLOW_APPROACH: (F.SLOW_APPROACH, F.slow_approach_design),
+        Scenario.SIDE_FLIGHT: (F.SIDE_FLIGHT, F.side_flight_design),
+        Scenario.AGGRESSIVE_TURNS: (F.AGGRESSIVE_TURNS, F.aggressive_turns_design),
+    }[scenario]
+
+
 def default_duration(scenario: Scenario) -> float:
-    """The scenario's nominal length [s] (landing 160 s, survey 360 s)."""
-    return LANDING.nominal_duration if scenario is Scenario.LANDING else SURVEY.nominal_duration
+    """The scenario's nominal length [s] (landing 160 s, survey 360 s; the families' in
+    :mod:`vgnav.sim.families`)."""
+    if scenario in (Scenario.LANDING, Scenario.SURVEY):
+        return LANDING.nominal_duration if scenario is Scenario.LANDING else SURVEY.nominal_duration
+    return float(_family(scenario)[0].nominal_duration)
 
 
 def build_truth(scenario: Scenario, duration: float) -> TruthTrajectory:
     """The ground-truth trajectory of ``scenario`` on ``[0, duration]`` seconds.
 
-    A landing shorter than its nominal 160 s is cut short (it ends mid-approach);
-    a longer one rests longer on the pad. A survey keeps flying its pattern.
+    A landing (or slow approach) shorter than its nominal length is cut short (it
+    ends mid-approach); a longer one rests longer on the pad. A survey and the other
+    families keep flying their patterns.
 
     Raises:
         ValueError: if ``duration`` is not positive.
@@ -252,12 +280,17 @@ def build_truth(scenario: Scenario, duration: float) -> TruthTrajectory:
     span = duration + 2.0
     if scenario is Scenario.LANDING:
         span = max(span, LANDING.nominal_duration + 2.0)
+    elif scenario is Scenario.SLOW_APPROACH:
+        span = max(span, _family(scenario)[0].nominal_duration + 2.0)
     n_fine = int(round(span / _DESIGN_STEP_S)) + 1
     t_fine = np.arange(n_fine) * _DESIGN_STEP_S
     if scenario is Scenario.LANDING:
         p, yaw = _landing_design(LANDING, t_fine)
-    else:
+    elif scenario is Scenario.SURVEY:
         p, yaw = _survey_design(SURVEY, t_fine)
+    else:
+        geo, design = _family(scenario)
+        p, yaw = design(geo, t_fine)
     stride = int(round(KNOT_STEP_S / _DESIGN_STEP_S))
     return TruthTrajectory.from_samples(t_fine[::stride], p[::stride], yaw[::stride],
                                         duration=duration)
@@ -270,9 +303,9 @@ geoid undulation ~ -33 m) is approximate."""
 
 
 def scenario_origin(scenario: Scenario) -> GeodeticOrigin:
-    """The geodetic origin of the world frame: the AFRC helipad centre (landing) or
-    :data:`SURVEY_ORIGIN`."""
-    if scenario is Scenario.LANDING:
+    """The geodetic origin of the world frame: the AFRC helipad centre (landing, slow
+    approach) or :data:`SURVEY_ORIGIN` (survey and the other families)."""
+    if scenario in (Scenario.LANDING, Scenario.SLOW_APPROACH):
         from vgnav.landmarks import afrc_helipad_centre
 
         return afrc_helipad_centre()
@@ -280,8 +313,8 @@ def scenario_origin(scenario: Scenario) -> GeodeticOrigin:
 
 
 def scenario_landmarks(scenario: Scenario) -> Landmarks | None:
-    """Known landmarks: the AFRC helipad table (landing) or none (survey)."""
-    if scenario is Scenario.LANDING:
+    """Known landmarks: the AFRC helipad table (landing, slow approach) or none (the others)."""
+    if scenario in (Scenario.LANDING, Scenario.SLOW_APPROACH):
         from vgnav.landmarks import afrc_landmarks
 
         return afrc_landmarks()

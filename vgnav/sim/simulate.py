@@ -30,7 +30,10 @@ from vgnav.flight import (
 )
 from vgnav.sensors import PLUGINS
 from vgnav.sensors.base import SensorPlugin
-from vgnav.sim.imu import ImuSimParams, simulate_imu_measurements
+from vgnav.sim.imu import (
+    REALITY_STREAM_ACCEL_ERRORS, REALITY_STREAM_GYRO_ERRORS, ImuRealities, ImuSimParams, axis_error_matrix,
+    reality_rng, simulate_imu_logged, simulate_imu_measurements,
+)
 from vgnav.sim.scenarios import (
     Scenario, build_truth, default_duration, scenario_landmarks, scenario_origin,
 )
@@ -66,7 +69,8 @@ class SimConfig:
         duration: flight length [s]; None = the scenario default (landing 160 s,
             survey 360 s).
         imu_noise: IMU noise densities / random walks (written to sensor.yaml).
-        imu_rate_hz: IMU rate [Hz] (ground truth is written at the IMU stamps).
+        imu_rate_hz: IMU rate [Hz] (ground truth is written at the IMU stamps); with
+            ``imu_realities.log_rate_hz`` the internal simulation rate.
         accel_turn_on_sigma: per-axis std of the initial accel bias [m/s^2].
         gyro_turn_on_sigma: per-axis std of the initial gyro bias [rad/s].
         baro: barometer model. fix: absolute-fix model.
@@ -76,6 +80,10 @@ class SimConfig:
         name: flight name (default ``sim_<scenario>_seed<seed>``).
         origin: geodetic origin of the world frame (default: the scenario's; a
             user map for the survey camera moves it into the map).
+        imu_realities: logging rate and decimation, vibration, dropouts, scale factor,
+            misalignment, saturation (:class:`~vgnav.sim.imu.ImuRealities`; default all
+            off: the plain model, bit for bit). ``noise_free`` removes noise and biases
+            only; the realities stay as configured.
 
     Raises:
         VgnavError: on an invalid value.
@@ -94,6 +102,7 @@ class SimConfig:
     t0_ns: int = DEFAULT_T0_NS
     name: str | None = None
     origin: GeodeticOrigin | None = None
+    imu_realities: ImuRealities = ImuRealities()
 
     def __post_init__(self) -> None:
         if not isinstance(self.scenario, Scenario):
@@ -109,6 +118,12 @@ class SimConfig:
             raise VgnavError(f"IMU rate must be a positive number of Hz, got {self.imu_rate_hz}")
         try:
             self.imu_params()
+        except ValueError as exc:
+            raise VgnavError(str(exc)) from None
+        if not isinstance(self.imu_realities, ImuRealities):
+            raise VgnavError(f"imu_realities must be an ImuRealities, got {self.imu_realities!r}")
+        try:
+            self.imu_realities.decimation_factor(self.imu_rate_hz)
         except ValueError as exc:
             raise VgnavError(str(exc)) from None
 
@@ -186,6 +201,8 @@ class ImuGenerator:
 
     def generate(self, ctx: SimContext, rng: np.random.Generator) -> dict[str, Any]:
         params = ctx.config.imu_params()
+        if ctx.config.imu_realities.active:
+            return self._generate_realities(ctx, params, rng)
         offsets = ctx.uniform_offsets_ns(params.rate_hz)
         truth = ctx.truth.sample(offsets / NS_PER_S)
         meas = simulate_imu_measurements(truth, params, rng)
@@ -194,6 +211,23 @@ class ImuGenerator:
                       rate_hz=float(params.rate_hz), noise=params.noise)
         gt = GroundTruth(stamps_ns=stamps.copy(), p=truth.p_W, q_wxyz=truth.q_wxyz,
                          v=truth.v_W, b_w=meas.b_g, b_a=meas.b_a)
+        return {"imu": imu, "groundtruth": gt}
+
+    def _generate_realities(self, ctx: SimContext, params: ImuSimParams, rng: np.random.Generator
+                            ) -> dict[str, Any]:
+        """The IMU with :class:`~vgnav.sim.imu.ImuRealities`: simulated at ``params.rate_hz``,
+        logged at the realities' rate; ground truth at every nominal logged stamp."""
+        real = ctx.config.imu_realities
+        offsets = ctx.uniform_offsets_ns(params.rate_hz)
+        logged = simulate_imu_logged(ctx.truth.sample(offsets / NS_PER_S), offsets, params, real, rng,
+                                     seed=int(ctx.config.seed), sensor_id=self.sensor_id)
+        rate = params.rate_hz if real.log_rate_hz is None else real.log_rate_hz
+        t0 = np.int64(ctx.t0_ns)
+        imu = ImuData(stamps_ns=logged.offsets_ns + t0, gyro=logged.gyro, accel=logged.accel,
+                      rate_hz=float(rate), noise=params.noise)
+        truth = ctx.truth.sample(logged.nominal_offsets_ns / NS_PER_S)
+        gt = GroundTruth(stamps_ns=logged.nominal_offsets_ns + t0, p=truth.p_W, q_wxyz=truth.q_wxyz,
+                         v=truth.v_W, b_w=logged.b_g, b_a=logged.b_a)
         return {"imu": imu, "groundtruth": gt}
 
 
@@ -262,7 +296,20 @@ def _describe(config: SimConfig) -> dict[str, Any]:
         "fix_delay_s": float(fix.delay_s),
         "fix_outlier_rate": 0.0 if config.noise_free else float(fix.outlier_rate),
         "fix_outages_s": [[float(s), float(d)] for s, d in fix.outages],
+        **({"imu_realities": _describe_realities(config)} if config.imu_realities.active else {}),
     }
+
+
+def _describe_realities(config: SimConfig) -> dict[str, Any]:
+    """The realities' settings and the per-flight scale-factor x misalignment matrices drawn."""
+    real = config.imu_realities
+    out = real.describe()
+    for name, errors, stream in (("accel_matrix", real.accel_errors, REALITY_STREAM_ACCEL_ERRORS),
+                                 ("gyro_matrix", real.gyro_errors, REALITY_STREAM_GYRO_ERRORS)):
+        if errors.active:
+            M = axis_error_matrix(errors, reality_rng(config.seed, IMU_SENSOR_ID, stream))
+            out[name] = [[float(x) for x in row] for row in M]
+    return out
 
 
 def simulate(config: SimConfig, sensors: Sequence[SensorGenerator] | None = None,
