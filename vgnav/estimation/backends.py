@@ -33,6 +33,12 @@ class SmootherConfig:
         lm_max_iterations: batch Levenberg-Marquardt iterations.
         cache_covariances: fixed-lag: store each state's position covariance as it
             leaves the window (one marginalCovariance per state, ~1 ms).
+        max_speed: a new state faster than this [m/s] (or with a non-finite or
+            beyond-1e7-m estimate) means the incremental solution has diverged (a
+            Gauss-Newton step from a poor linearisation point, e.g. in long dead
+            reckoning): the back-end is reset from a damped Levenberg-Marquardt solve
+            of its retained factors and the reset is logged. 340 m/s (speed of sound)
+            is above any vehicle vgnav targets.
     """
 
     lag: float | None = None
@@ -40,6 +46,7 @@ class SmootherConfig:
     relinearize_skip: int = 10
     lm_max_iterations: int = 50
     cache_covariances: bool = True
+    max_speed: float = 340.0
 
 
 def isam2_params(cfg: SmootherConfig, blocks: tuple[StateBlock, ...] = ()) -> gtsam.ISAM2Params:
@@ -101,6 +108,7 @@ class IncrementalBackend:
         self._updates_since_prune = 0
         self._values = gtsam.Values()                 # last good estimate (for rebuilds)
         self.rebuilds = 0
+        self.reset_times: list[float] = []            # newest state time of each divergence reset [s]
         self._make()
 
     def _make(self) -> None:
@@ -164,6 +172,80 @@ class IncrementalBackend:
                 self._prune()
                 self._updates_since_prune = 0
         self._remember(upd)
+        if upd.new_states and not self._plausible(upd.new_states):
+            self._reset_diverged(newest)
+
+    def _plausible(self, states: list[int]) -> bool:
+        """Whether the new states' velocity estimates are finite and below ``max_speed``
+        (a diverging Gauss-Newton solution shows there first; one key read per state)."""
+        for i in states:
+            try:
+                v = np.asarray(self._solver.calculateEstimateVector(V(i)))
+            except (RuntimeError, IndexError):
+                continue
+            if not np.all(np.isfinite(v)) or np.linalg.norm(v) > self.cfg.max_speed:
+                return False
+        return True
+
+    def _marginal_factors(self, values: gtsam.Values) -> list[gtsam.NonlinearFactor]:
+        """Fixed-lag: GTSAM's marginal factors on the window's oldest states (not ours)."""
+        out: list[gtsam.NonlinearFactor] = []
+        if self.cfg.lag is None:
+            return out
+        ours = set(self._handle_index.values())
+        old = self._isam.getFactorsUnsafe()
+        for idx in range(old.size()):
+            if idx not in ours and old.exists(idx):
+                f = old.at(idx)
+                if all(values.exists(k) and k in self._key_time for k in f.keys()):
+                    out.append(f)
+        return out
+
+    def _reset_diverged(self, newest: float) -> None:
+        """Replace a diverged incremental solution by a damped LM solve of the same factors.
+
+        The LM start is the solver's current estimate, or the keys' initial values (IMU
+        predictions made when each state was created) when that is not finite; the
+        solution that explains the factors better (lower graph error) is kept.
+        """
+        try:
+            current = self._solver.calculateEstimate()
+        except (RuntimeError, IndexError):
+            current = gtsam.Values(self._values)
+        marginal = self._marginal_factors(current)
+        factors = dict(self._handle_factor)
+        live = set(self._key_time) if self.cfg.lag is not None else None
+        graph = gtsam.NonlinearFactorGraph()
+        for h in sorted(factors):
+            if all(current.exists(k) and (live is None or k in live) for k in factors[h].keys()):
+                graph.add(factors[h])
+        for f in marginal:
+            graph.add(f)
+        keys = {k for idx in range(graph.size()) for k in graph.at(idx).keys()}
+        best, best_err = None, np.inf
+        for start in (current, self._values):
+            init = gtsam.Values()
+            try:
+                for k in keys:
+                    init.insert(_single(start if start.exists(k) else current, k, self.blocks))
+                sol = batch_optimize(graph, init, self.cfg)
+                err = graph.error(sol)
+            except (RuntimeError, IndexError):
+                continue
+            if np.isfinite(err) and err < best_err:
+                best, best_err = sol, err
+        if best is None:
+            warnings.warn("incremental solution diverged and the reset solve failed; continuing")
+            return
+        full = gtsam.Values()
+        for k in current.keys():
+            full.insert(_single(best if best.exists(k) else current, k, self.blocks))
+        self._rebuild_from(factors, marginal, full, dict(self._key_time))
+        self.rebuilds += 1
+        self.reset_times.append(float(newest))
+        warnings.warn(f"the incremental solution diverged at t = {newest:.2f} s (a state beyond "
+                      f"{self.cfg.max_speed:g} m/s or not finite); reset from a Levenberg-Marquardt solve "
+                      "of its factors (health flag 'reset')")
 
     def _remember(self, upd: GraphUpdate) -> None:
         """Keep initial values of new keys: the fallback start of a rebuild if even the
@@ -190,15 +272,7 @@ class IncrementalBackend:
             values = self._solver.calculateEstimate()
         except (RuntimeError, IndexError):
             values = gtsam.Values(self._values)
-        marginal: list[gtsam.NonlinearFactor] = []
-        if self.cfg.lag is not None:
-            ours = set(self._handle_index.values())
-            old = self._isam.getFactorsUnsafe()
-            for idx in range(old.size()):
-                if idx not in ours and old.exists(idx):
-                    f = old.at(idx)  # GTSAM's marginal factors (the failed update's may be here too)
-                    if all(values.exists(k) and k in self._key_time for k in f.keys()):
-                        marginal.append(f)
+        marginal = self._marginal_factors(values)  # (the failed update's may be among them too)
         for h in upd.removed:
             self._handle_factor.pop(h, None)
         for k in upd.values.keys():

@@ -69,6 +69,7 @@ class RunStats:
     rejected_old: int = 0
     pending_dropped: int = 0
     rebuilds: int = 0
+    resets: int = 0
     update_times: list[float] = field(default_factory=list)
     wall_time: float = 0.0
     t_init: float | None = None          # time of the first state [s]
@@ -138,7 +139,10 @@ class _Run:
             if horizon <= 0:
                 raise ValueError("fixed lag must exceed 0.5 s plus the largest measurement delay")
             tl = replace(tl, split=True, horizon=horizon, blocks=blocks)
-            self.backend = IncrementalBackend(replace(cfg.smoother, lag=lag, cache_covariances=cfg.final_covariance),
+            # batch: the fixed-lag pass only builds the graph and LM's start; the final
+            # covariances come from the LM solution, so it caches none
+            cache = cfg.final_covariance and mode is not EstimatorMode.BATCH
+            self.backend = IncrementalBackend(replace(cfg.smoother, lag=lag, cache_covariances=cache),
                                               blocks)
         self.timeline = StateTimeline(tl, cfg.imu)
         self.batch_factors: dict[int, gtsam.NonlinearFactor] | None = {} if mode is EstimatorMode.BATCH else None
@@ -155,7 +159,8 @@ class _Run:
         self.innovations: list[Innovation] = []
         self.online_yaw_sigma: list[float] = []
         self.online_last_aid: list[float] = []
-        self.faults: list[FaultEvent] = []  # detected while estimating (gated streams, resets, ...)
+        self.faults: list[FaultEvent] = []  # detected while estimating (gated streams, ...)
+        self.reset_times: list[float] = []  # resets made by the driver (e.g. to the fixes)
 
     # -- plumbing -----------------------------------------------------------
     def apply(self, upd: GraphUpdate) -> None:
@@ -497,8 +502,9 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
     innov = tuple(run.innovations)
     cov_ok_final = None if final.cov_p is None else np.array([covariance_ok(c) for c in final.cov_p])
     faults = tuple(stream.faults) + tuple(run.faults)
+    resets = tuple(getattr(run.backend, "reset_times", ())) + tuple(run.reset_times)
     health_final = health_track(final.t, np.array(run.aid_times), causal=False, cov_ok=cov_ok_final,
-                                innovations=innov, faults=faults)
+                                innovations=innov, faults=faults, resets=resets)
     health_online = None
     if cfg.mode.online:
         online = _to_trajectory(run.online_t, run.online_est, run.online_cov)
@@ -507,9 +513,11 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
         cov_ok_on = None if online.cov_p is None else np.array([covariance_ok(c) for c in online.cov_p])
         last_aid = np.asarray(run.online_last_aid, float)[order_o]
         health_online = health_track(online.t, np.array(run.aid_times), causal=True, yaw_sigma=yaw_sig,
-                                     cov_ok=cov_ok_on, innovations=innov, last_aid=last_aid, faults=faults)
+                                     cov_ok=cov_ok_on, innovations=innov, last_aid=last_aid, faults=faults,
+                                     resets=resets)
     run.stats.states = len(tl.state_time)
     run.stats.rebuilds = getattr(run.backend, "rebuilds", 0)
+    run.stats.resets = len(resets)
     run.stats.wall_time = time.perf_counter() - wall0
     return RunResult(mode=cfg.mode, final=final, online=online, stats=run.stats, final_bias=bias,
                      health_final=health_final, health_online=health_online, innovations=innov,

@@ -22,8 +22,8 @@ docs/estimation.md, "Health flags"):
 * ``inconsistent``: the covariance is not positive definite (or not finite), or the
   mean NIS of the last ``nis_window`` fixes exceeds its chi-square bound at
   ``nis_quantile`` (the estimator's errors are larger than it believes).
-* ``reset``: the state follows a reset of the estimator (none is produced yet: the
-  vocabulary is fixed so files and tools can rely on it).
+* ``reset``: the state lies within ``reset_window`` after a reset of the estimator
+  (an incremental solution that diverged and was re-solved; a reset to the fixes).
 """
 
 from __future__ import annotations
@@ -58,6 +58,7 @@ class HealthConfig:
         yaw_sigma_init_deg: yaw sigma below which the heading counts as known [deg].
         nis_window: number of recent fixes whose mean NIS is tested.
         nis_quantile: chi-square quantile of that test.
+        reset_window: states up to this long after a reset carry the ``reset`` flag [s].
     """
 
     dead_reckoning_factor: float = 3.0
@@ -65,6 +66,7 @@ class HealthConfig:
     yaw_sigma_init_deg: float = 5.0
     nis_window: int = 10
     nis_quantile: float = 0.999
+    reset_window: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -165,8 +167,9 @@ def seconds_unaided(t_states: np.ndarray, aid_times: np.ndarray, *, causal: bool
 
 def nis_bound(window: int, dof: int, quantile: float) -> float:
     """Upper bound of the mean NIS of ``window`` consistent innovations of ``dof`` each."""
-    from scipy.stats import chi2
-    return float(chi2.ppf(quantile, window * dof) / window)
+    from scipy.special import gammaincinv  # chi2.ppf(q, k) = 2 P^-1(k/2, q), without importing scipy.stats
+
+    return float(2.0 * gammaincinv(0.5 * window * dof, quantile) / window)
 
 
 def inconsistent_after(innovations: list[Innovation] | tuple[Innovation, ...], t_states: np.ndarray,
@@ -206,7 +209,8 @@ def inconsistent_after(innovations: list[Innovation] | tuple[Innovation, ...], t
 def health_track(t_states: np.ndarray, aid_times: np.ndarray, *, causal: bool,
                  yaw_sigma: np.ndarray | None = None, cov_ok: np.ndarray | None = None,
                  innovations: tuple[Innovation, ...] = (), cfg: HealthConfig = HealthConfig(),
-                 last_aid: np.ndarray | None = None, faults: tuple[FaultEvent, ...] = ()) -> HealthTrack:
+                 last_aid: np.ndarray | None = None, faults: tuple[FaultEvent, ...] = (),
+                 resets: tuple[float, ...] = ()) -> HealthTrack:
     """Flags of each state of a trajectory (see the module docstring for the rules).
 
     Args:
@@ -223,6 +227,7 @@ def health_track(t_states: np.ndarray, aid_times: np.ndarray, *, causal: bool,
         faults: detected faults; states inside an event's interval (widened to the
             nearest state on each side, so a fault between two states still marks them)
             carry its ``fault_<kind>`` flag.
+        resets: times of estimator resets [s]; states in [t, t + reset_window] carry ``reset``.
     """
     t = np.asarray(t_states, float)
     if last_aid is not None:
@@ -253,6 +258,8 @@ def health_track(t_states: np.ndarray, aid_times: np.ndarray, *, causal: bool,
             f.add(HealthFlag.INIT.value)
         if bad_cov[k] or bad_nis[k]:
             f.add(HealthFlag.INCONSISTENT.value)
+        if any(0.0 <= t[k] - tr <= cfg.reset_window for tr in resets):
+            f.add(HealthFlag.RESET.value)
         f |= fault_flags[k]
         flags.append(frozenset(f))
     return HealthTrack(t=t, flags=tuple(flags), seconds_unaided=unaided)
