@@ -51,7 +51,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "files. Models and scenarios: docs/simulator.md.")
     p.add_argument("scenario", metavar="SCENARIO", choices=D.SCENARIOS,
                    help="'landing': 160 s approach on a 9 deg glideslope onto the AFRC helipad; "
-                        "'survey': 6 min lawn-mower mapping flight at 100-300 m, 8-12 m/s")
+                        "'survey': 6 min lawn-mower mapping flight at 100-300 m, 8-12 m/s; the robustness "
+                        "families (docs/simulator.md): 'figure8', 'lawnmower', 'hover-then-go', "
+                        "'slow-approach', 'side-flight', 'aggressive-turns'")
     p.add_argument("--out", required=True, type=output_dir, metavar="DIR",
                    help="output flight directory (must not exist or be empty, unless --overwrite)")
     p.add_argument("--seed", type=int, default=0, metavar="N",

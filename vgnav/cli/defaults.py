@@ -25,7 +25,8 @@ ALIGNMENT = "se3"
 SUCCESS_THRESHOLD_M = 25.0
 
 # vgnav.sim.scenarios.Scenario, vgnav.sim.sensors.FixParams defaults
-SCENARIOS = ("landing", "survey")
+SCENARIOS = ("landing", "survey", "figure8", "lawnmower", "hover-then-go", "slow-approach", "side-flight",
+             "aggressive-turns")
 FIX_RATE_HZ = 1.0
 FIX_DELAY_S = 0.485
 FIX_SIGMA_H_M = 3.0

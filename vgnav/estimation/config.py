@@ -54,6 +54,11 @@ class EstimatorConfig:
         filter_lag: window of the filter (>= largest delay for CAPTURE) [s].
         final_covariance: compute position covariances of the final estimate.
         online_covariance: record the newest state's position covariance online.
+        fix_gate: chi-square innovation gate on position fixes (every mode; batch: in its
+            graph-building pass, so a rejected fix is not in the batch graph either).
+        fix_gate_quantile: the gate's chi-square(3) quantile (0.999: NIS 16.3).
+        fix_reset_after: fixes rejected for this long while arriving reset the estimate
+            to them (PX4 EKF2-style; a gate can never starve the estimator) [s].
     """
 
     mode: EstimatorMode = EstimatorMode.FIXED_LAG
@@ -68,3 +73,6 @@ class EstimatorConfig:
     filter_lag: float = 0.8
     final_covariance: bool = True
     online_covariance: bool = True
+    fix_gate: bool = True
+    fix_gate_quantile: float = 0.999
+    fix_reset_after: float = 5.0

@@ -29,6 +29,7 @@ from vgnav.estimation.backends import (
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
 from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
 from vgnav.estimation.frontend import FrameFrontend, NavPrediction
+from vgnav.estimation.faults import ResetMonitor, drop_duplicate_fixes, split_fixes_outside
 from vgnav.estimation.health import FaultEvent, HealthTrack, Innovation, covariance_ok, health_track
 from vgnav.estimation.initialize import try_initialize
 from vgnav.estimation.measurements import (
@@ -38,7 +39,7 @@ from vgnav.estimation.measurements import (
     arrival_time,
 )
 from vgnav.estimation.timeline import GraphUpdate, StateEstimate, StateTimeline
-from vgnav.sensors.base import Attach, StateBlock, blocks_of, is_binary
+from vgnav.sensors.base import Attach, MonitorContext, StateBlock, blocks_of, is_binary
 from vgnav.trajectory import Trajectory, xyzw_to_wxyz
 
 
@@ -161,6 +162,11 @@ class _Run:
         self.online_last_aid: list[float] = []
         self.faults: list[FaultEvent] = []  # detected while estimating (gated streams, ...)
         self.reset_times: list[float] = []  # resets made by the driver (e.g. to the fixes)
+        self._sigma_cache: dict = {}
+        self._checked: dict = {}  # id -> (measurement, monitor verdict) of pending monitored ones
+        self.monitors: dict = {}  # per measurement class: its sensor's fault monitor (MeasurementMonitor)
+        self.monitor = (ResetMonitor(gate_quantile=cfg.fix_gate_quantile, reset_after_s=cfg.fix_reset_after)
+                        if cfg.fix_gate else None)
 
     # -- plumbing -----------------------------------------------------------
     def apply(self, upd: GraphUpdate) -> None:
@@ -224,6 +230,26 @@ class _Run:
             tl.add_factor(upd, F.binary_factor(i, j, m))
             self.apply(upd)
             return True
+        mon_cls = getattr(type(m), "monitor", None)
+        if mon_cls is not None:
+            # once per measurement, in arrival order (a retry of a pending one reuses the verdict)
+            key = id(m)
+            if key not in self._checked:
+                self._checked[key] = (m, self._monitor(m, mon_cls))
+            checked = self._checked[key][1]
+            if checked is None:
+                del self._checked[key]
+                return True                        # withheld by its sensor's fault monitor
+            ok = self._attach_unary(checked)
+            if ok:
+                del self._checked[key]
+            return ok
+        return self._attach_unary(m)
+
+    def _attach_unary(self, m) -> bool:
+        """Attach a single-state measurement (delay policy, gate); False if it must wait."""
+        tl = self.timeline
+        policy = self.cfg.delay_policy
         t_use = m.t
         if getattr(m, "attach", Attach.CAPTURE) is Attach.NEAREST_KEYFRAME:
             t_use = self._nearest_keyframe(m.t)
@@ -238,6 +264,12 @@ class _Run:
         i, upd = tl.state_at(t_use, self.estimate)
         if i is None:
             return self._not_yet(t_use)
+        if isinstance(m, PositionFix):
+            m = self._gate_fix(m, innovation)
+            if m is None:                          # rejected: the state it made stays, the fix does not
+                self.apply(upd)
+                self.innovations.append(replace(innovation, accepted=False))
+                return True
         tl.add_factor(upd, F.unary_factor(i, m))
         self.apply(upd)
         if isinstance(m, (PositionFix, LandmarkPoseFix)):
@@ -246,6 +278,74 @@ class _Run:
             if innovation is not None:
                 self.innovations.append(innovation)
         return True
+
+    def _monitor(self, m, mon_cls):
+        """Run ``m`` through its class's per-run fault monitor (None: withheld)."""
+        mon = self.monitors.get(mon_cls)
+        if mon is None:
+            mon = self.monitors[mon_cls] = mon_cls()
+        ctx = self._monitor_context(m.t)
+        if ctx is None:
+            return m
+        out, event = mon.check(m, ctx)
+        if event is not None:
+            self.faults.append(event)
+            warnings.warn(event.detail)
+        return out
+
+    def _monitor_context(self, t: float) -> MonitorContext | None:
+        """The prediction at ``t`` from the state at or before it (unflushed estimate; its
+        position sigma from one marginal per state, 2 m when the back-end has none)."""
+        tl = self.timeline
+        j = bisect.bisect_right(tl.times, t) - 1
+        est = None
+        # The newest state the back-end already holds: never flush pending updates here,
+        # since the filter's single linearisation depends on how updates are grouped.
+        for jj in range(j, max(j - 200, -1), -1):
+            s = tl.chain[jj]
+            try:
+                est = self.backend.estimate(s)
+                break
+            except (KeyError, RuntimeError, IndexError):
+                continue
+        if est is None:
+            return None
+        dt = t - tl.state_time[s]
+        p = np.asarray(est.nav.pose().translation()) + np.asarray(est.nav.velocity()) * dt
+        sig = self._sigma_cache.get(s)
+        if sig is None:
+            cov = None
+            try:
+                cov = self.backend.position_covariance(s)
+            except (KeyError, RuntimeError, IndexError):
+                pass
+            sig = np.full(3, 2.0) if cov is None else np.sqrt(np.maximum(np.diag(cov), 0.0))
+            self._sigma_cache = {s: sig}  # one marginal per state that a monitored measurement uses
+        return MonitorContext(t=float(t), p_world=p, v_world=np.asarray(est.nav.velocity()), sigma_p=sig,
+                              block_values=dict(est.nuisance))
+
+    def _gate_fix(self, m: PositionFix, innovation: Innovation | None) -> PositionFix | None:
+        """The fix to add (None: rejected by the innovation gate).
+
+        Fixes keep their robust kernel in every mode (in the filter, linearised once, a
+        Gaussian model changed the heading it carried into a landmark approach enough to
+        lose the pad: tests/test_run_vision.py); the chi-square gate removes the gross
+        outliers first. On a reset (fixes rejected for ``fix_reset_after`` s while
+        arriving: :class:`~vgnav.estimation.faults.ResetMonitor`) the fix is used with a
+        Gaussian model and, in the filter, the covariance is first inflated so that the
+        fix's NIS becomes plausible (a reset of position and velocity, as PX4 EKF2 does).
+        """
+        if self.monitor is None or innovation is None:
+            return m
+        d = self.monitor.update(arrival_time(m), innovation.nis, innovation.dof)
+        if not d.accept:
+            return None
+        if d.reset:
+            self.reset_times.append(float(self.timeline.times[-1]))
+            if hasattr(self.backend, "inflate"):
+                self.backend.inflate(max(1.0, innovation.nis / max(innovation.dof, 1)))
+            m = replace(m, robust=False)
+        return m
 
     def _innovation(self, m) -> Innovation | None:
         """The position innovation of an absolute measurement against the current estimate.
@@ -348,6 +448,41 @@ def _prediction(run: _Run, t: float, with_cov: bool) -> NavPrediction | None:
                          cov_p=cov)
 
 
+def screen_stream(stream: MeasurementStream) -> MeasurementStream:
+    """The stream without duplicate fixes and without measurements the IMU cannot reach.
+
+    Duplicate position fixes (same capture time and position: faults case B2) are dropped
+    and counted; measurements captured before the first or after the last IMU sample
+    (case B9d) are skipped and counted. Each becomes a fault event (docs/faults.md).
+    """
+    imu_t = np.asarray(stream.imu_t, float)
+    if imu_t.size < 2:
+        return stream
+    fixes = [m for m in stream.measurements if isinstance(m, PositionFix)]
+    others = [m for m in stream.measurements if not isinstance(m, PositionFix)]
+    events: list[FaultEvent] = []
+    kept, ev = drop_duplicate_fixes(fixes)
+    if ev is not None:
+        events.append(ev)
+    kept, ev = split_fixes_outside(kept, float(imu_t[0]), float(imu_t[-1]))
+    if ev is not None:
+        events.append(ev)
+    lo, hi = float(imu_t[0]), float(imu_t[-1])
+    inside = [m for m in others if lo <= getattr(m, "t_from", m.t) and m.t <= hi]
+    if len(inside) < len(others):
+        n = len(others) - len(inside)
+        out_t = [m.t for m in others if not (lo <= getattr(m, "t_from", m.t) and m.t <= hi)]
+        events.append(FaultEvent(kind="outside_imu", t_start=min(out_t), t_end=max(out_t), count=n,
+                                 detail=f"{n} measurement(s) captured outside the IMU span skipped"))
+    if not events:
+        return stream
+    for e in events:
+        warnings.warn(e.detail)
+    keep = set(map(id, kept)) | set(map(id, inside))
+    return replace(stream, measurements=tuple(m for m in stream.measurements if id(m) in keep),
+                   faults=tuple(stream.faults) + tuple(events))
+
+
 def run_blocks(stream: MeasurementStream, cfg: EstimatorConfig,
                frontends: tuple[FrameFrontend, ...] = ()) -> tuple[StateBlock, ...]:
     """The nuisance blocks of a run: those its measurements (and front-ends) declare,
@@ -383,6 +518,7 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
         # made it diverge in yaw on some flights (survey seed 4: online 2.3 -> 4.5 m);
         # the filter starts at the window's last fix with the fitted prior instead.
         cfg = replace(cfg, init=replace(cfg.init, anchor_first=False))
+    stream = screen_stream(stream)
     run = _Run(cfg, run_blocks(stream, cfg, frontends))
     seq = itertools.count()
     # Queue of (arrival, capture, seq, measurement or (frontend, frame index)).
@@ -501,7 +637,7 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
     online = None
     innov = tuple(run.innovations)
     cov_ok_final = None if final.cov_p is None else np.array([covariance_ok(c) for c in final.cov_p])
-    faults = tuple(stream.faults) + tuple(run.faults)
+    faults = tuple(stream.faults) + tuple(run.faults) + (run.monitor.events() if run.monitor else ())
     resets = tuple(getattr(run.backend, "reset_times", ())) + tuple(run.reset_times)
     health_final = health_track(final.t, np.array(run.aid_times), causal=False, cov_ok=cov_ok_final,
                                 innovations=innov, faults=faults, resets=resets)

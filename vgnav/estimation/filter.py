@@ -189,6 +189,15 @@ class MarginalizingFilter:
             return self._cache_cov.get(i)
         return position_covariance_world(self.values.atPose3(X(i)), self.covariance([X(i)]))
 
+    def inflate(self, factor: float) -> None:
+        """Multiply the covariance of every state in the window by ``factor`` (>= 1).
+
+        Used for a reset: the filter's belief is widened so that the next measurement
+        dominates (square-root information ``R`` becomes ``R / sqrt(factor)``).
+        """
+        if factor > 1.0 and self.R.size:
+            self.R = self.R / np.sqrt(float(factor))
+
     def nav_uncertainty(self, i: int) -> tuple[np.ndarray | None, float | None]:
         """(world position covariance, yaw sigma [rad]) of state i (yaw only while in the window)."""
         if not self.values.exists(X(i)):

@@ -78,6 +78,7 @@ class BaroAltitude:
 
     blocks: ClassVar[tuple[StateBlock, ...]] = (BARO_BIAS,)
     attach: ClassVar[Attach] = Attach.NEAREST_KEYFRAME
+    monitor: ClassVar[type] = None  # set below: BaroStepMonitor
 
     def __post_init__(self) -> None:
         check_time(self.t, self.arrival)
@@ -87,6 +88,45 @@ class BaroAltitude:
     def factor(self, keys: StateKeys) -> Any:
         """:func:`baro_factor` on the state with ``keys``."""
         return baro_factor(keys, self)
+
+
+class BaroStepMonitor:
+    """Barometer steps are a bias jump or a fault, not a reason to tilt the trajectory.
+
+    Per run: each altitude is compared with the estimator's predicted altitude (causal);
+    a :class:`~vgnav.estimation.faults.BaroStepDetector` tracks the baro-minus-prediction
+    offset (the bias) and declares a step when the innovation exceeds
+    ``max(5 sigma, 3 m)`` for 1 s. Samples that exceed are *withheld* from the estimator
+    meanwhile (so it cannot follow the step), and once a step is declared every later
+    sample is corrected by the accumulated step size; the step is a ``fault_baro`` event.
+    A step the detector cannot separate from noise (below ~3 m or 5 sigma) is left to the
+    bias state's random walk. See docs/faults.md.
+    """
+
+    def __init__(self) -> None:
+        from vgnav.estimation.faults import BaroStepDetector  # numpy-only; imported at run time
+
+        self.detector = BaroStepDetector()
+        self.withheld = 0
+
+    def check(self, m: "BaroAltitude", ctx) -> tuple["BaroAltitude | None", object]:
+        d = self.detector
+        sigma_ref = float(max(ctx.sigma_p[2], 0.5))
+        step = d.update(m.t, m.altitude, float(ctx.p_world[2]), sigma_ref)
+        corrected = m.altitude - d.correction_m
+        if d.baseline is not None and step is None:
+            cfg = d.cfg
+            e = m.altitude - float(ctx.p_world[2]) - d.baseline   # innovation against the tracked bias
+            thr = max(cfg.n_sigma * math.hypot(cfg.baro_sigma, sigma_ref), cfg.min_step_m)
+            if abs(e) > thr:
+                self.withheld += 1
+                return None, None
+        out = m if d.correction_m == 0.0 else BaroAltitude(t=m.t, altitude=corrected, sigma=m.sigma,
+                                                             arrival=m.arrival)
+        return out, (step.fault if step is not None else None)
+
+
+BaroAltitude.monitor = BaroStepMonitor
 
 
 # GTSAM's BarometricFactor takes a pressure [kPa] and converts it to a height

@@ -181,6 +181,38 @@ class BinaryModel(Protocol):
         """The GTSAM factor between the two states."""
 
 
+@dataclass(frozen=True)
+class MonitorContext:
+    """What the estimator knows about the state at a measurement's capture time.
+
+    Attributes:
+        t: capture time [s].
+        p_world: predicted body position, world ENU [m].
+        v_world: predicted world velocity [m/s].
+        sigma_p: (3,) predicted position standard deviations [m] (world axes).
+        block_values: the current estimate of each nuisance block, by letter.
+    """
+
+    t: float
+    p_world: np.ndarray
+    v_world: np.ndarray
+    sigma_p: np.ndarray
+    block_values: dict = field(default_factory=dict)
+
+
+class MeasurementMonitor(Protocol):
+    """A per-run fault monitor a measurement class can declare (``ClassVar monitor``).
+
+    The driver makes one instance per run and class, and passes it every measurement of
+    that class in arrival order with the estimator's prediction; it returns the
+    measurement to use (possibly corrected) or None to skip it, plus a fault event when
+    it detected one now (e.g. the barometer's step monitor).
+    """
+
+    def check(self, m: Any, ctx: MonitorContext) -> tuple[Any | None, Any | None]:
+        """(measurement to use or None, FaultEvent or None)."""
+
+
 def is_binary(m: Any) -> bool:
     """True for a two-state measurement (it has ``t_from``)."""
     return hasattr(m, "t_from")
