@@ -54,13 +54,14 @@ def run(args: argparse.Namespace) -> int:
     """Run ``vgnav eval``; returns the exit status."""
     from vgnav.io.results_dir import check_result_file
     from vgnav.io.tum import read_cov_csv
+    from vgnav.loaders import load_trajectory_any  # also a log: its autopilot track (EST), GNSS track (GT)
     from vgnav.metrics import Alignment, evaluate, format_report, load_trajectory
 
     for path in (args.est, args.gt, args.cov):
         if path is not None:
             check_result_file(path)  # a results folder whose run did not finish is refused
-    est = load_trajectory(args.est)
-    gt = load_trajectory(args.gt)
+    est = load_trajectory_any(args.est, "est")
+    gt = load_trajectory_any(args.gt, "gt")
     cov = read_cov_csv(args.cov) if args.cov is not None else None
     report = evaluate(est, gt, Alignment(args.align), max_gap=args.max_gap,
                       rpe_delta=args.rpe_delta, success_threshold=args.threshold, cov=cov)

@@ -25,13 +25,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print the summary; returns 0 (errors are raised as VgnavError)."""
-    from vgnav.io.flight_reader import read_flight
     from vgnav.io.flight_summary import format_summary, summarize, summary_to_dict
+    from vgnav.loaders import format_log_report, load_log, options_from_args
 
-    flight = read_flight(args.flight, check_images=not args.no_check_images)
+    loaded = load_log(args.flight, options_from_args(args), emit_warnings=False)  # a flight directory or a log
+    flight = loaded.flight
     summary = summarize(flight)
+    log = {"log": {"instances": loaded.instances, "warnings": loaded.warnings}} if loaded.instances else {}
     if args.json:
-        print(json.dumps(summary_to_dict(summary), indent=2))
+        print(json.dumps({**summary_to_dict(summary), **log}, indent=2))
     else:
-        print(format_summary(summary))
+        print("\n".join([format_summary(summary), *format_log_report(loaded)]))
     return 0

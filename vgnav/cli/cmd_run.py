@@ -164,10 +164,11 @@ def run_and_report(flight, opts, out: Path, rerun_path: str | None, *, command: 
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``vgnav run``."""
-    from vgnav.io.flight_reader import read_flight
+    from vgnav.loaders import digest_extra, load_any
+    from vgnav.loaders import options_from_args as load_options
 
     opts = options_from_args(args, parse_modes(args.mode))
-    flight = read_flight(args.flight)
-    config = digest_config(opts, flight=str(Path(args.flight).resolve()))
+    flight = load_any(args.flight, load_options(args))  # a flight directory, a PX4 .ulg or an ArduPilot .bin
+    config = digest_config(opts, flight=str(Path(args.flight).resolve()), **digest_extra(args.flight, load_options(args)))
     return run_and_report(flight, opts, Path(args.out), args.rerun, command=command_of(args), config=config,
                           strict=bool(getattr(args, "strict", False)))

@@ -22,7 +22,7 @@ from vgnav import __version__
 from vgnav.errors import VgnavError
 
 # Subcommand modules, in the order ``--help`` lists them.
-COMMANDS = ("simulate", "info", "eval", "run", "demo", "afrc_landing", "satloc_survey")
+COMMANDS = ("simulate", "info", "eval", "run", "convert", "demo", "afrc_landing", "satloc_survey")
 
 EXIT_USAGE = 2
 EXIT_SYSTEM = 1  # 3 is --strict's "an output is inconsistent" (docs/cli.md)

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 from vgnav.sensors import baro  # registration line 1 of 2: import the module
 from vgnav.sensors import mag
+from vgnav.sensors import gnss_vel
 from vgnav.sensors.base import SensorPlugin, StateBlock
 
 #: Every registered sensor, in the order readers, writers and ``vgnav info`` visit them.
 PLUGINS: tuple[SensorPlugin, ...] = (
     baro.PLUGIN,  # registration line 2 of 2: list its plug-in
     mag.PLUGIN,
+    gnss_vel.PLUGIN,
 )
 
 
