@@ -392,6 +392,18 @@ def test_run_on_the_log_and_on_its_conversion_give_identical_outputs(tmp_path, c
     a, b = (tmp_path / "a" / "filter.tum").read_bytes(), (tmp_path / "b" / "filter.tum").read_bytes()
     assert a == b and len(a.splitlines()) > 100
     assert (tmp_path / "a" / "filter_online.tum").read_bytes() == (tmp_path / "b" / "filter_online.tum").read_bytes()
+    # every output, the autopilot's track and metrics.json included (complete.json names the inputs)
+    names = sorted(p.name for p in (tmp_path / "a").iterdir() if p.name != "complete.json")
+    assert names == sorted(p.name for p in (tmp_path / "b").iterdir() if p.name != "complete.json")
+    assert "autopilot.tum" in names and "metrics.json" in names
+    for n in names:
+        if n != "metrics.json":
+            assert (tmp_path / "a" / n).read_bytes() == (tmp_path / "b" / n).read_bytes(), n
+    ma, mb = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("a", "b"))
+    for m in (ma, mb):  # the run's own timings differ, everything else is the same
+        for k in ("wall_time_s", "update_ms_median", "update_ms_p95"):
+            m["filter"].pop(k)
+    assert ma == mb and ma["autopilot"]["final"] is not None
     # output stamps are the log's boot-relative seconds, like the flight's
     first = float(a.splitlines()[1].split()[0])
     assert 5080.0 < first < 5121.0

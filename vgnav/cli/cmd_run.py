@@ -14,7 +14,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from vgnav.cli import defaults as D
-from vgnav.cli.options import RATE_HZ, TIME_S, Range, check_number, command_of, number, output_dir, output_file
+from vgnav.cli.options import (RATE_HZ, TIME_S, Range, check_number, command_of, number, output_dir, output_file,
+                               time_window)
 
 MODE_CHOICES = list(D.ESTIMATOR_MODES) + list(D.BASELINES) + ["all"]
 
@@ -46,6 +47,10 @@ def add_estimator_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fix-until", type=number(TIME_S.lo, TIME_S.hi, unit="s"), default=None, metavar="S",
                    help=f"use absolute fixes only before S seconds from the first IMU sample, S in {TIME_S} "
                         "(GNSS denial after that; default: all fixes)")
+    p.add_argument("--deny", type=time_window(TIME_S), action="append", default=None, metavar="A:B",
+                   help="withhold the absolute fixes captured in [A, B), seconds from the first IMU sample (the "
+                        "clock of --fix-until); repeatable, and adds up with --fix-until. The withheld fixes are "
+                        "the reference of the 'error while denied' table and metrics.json entry")
 
 
 def options_from_args(args: argparse.Namespace, modes: tuple):
@@ -67,7 +72,16 @@ def options_from_args(args: argparse.Namespace, modes: tuple):
     if fix_until is not None:
         check_number("--fix-until", "fix-until time", fix_until, TIME_S)
     sensors = {"baro": BaroOptions(use=False)} if getattr(args, "no_baro", False) else {}
-    stream = StreamOptions(use_fix=not getattr(args, "no_fix", False), fix_until=fix_until, sensors=sensors)
+    deny = tuple(getattr(args, "deny", None) or ())
+    for a, b in deny:
+        check_number("--deny", "denial start", a, TIME_S)
+        check_number("--deny", "denial end", b, TIME_S)
+        if not a < b:
+            from vgnav.errors import VgnavError
+
+            raise VgnavError(f"--deny: expected A < B (B is the end), got {a:g}:{b:g}")
+    stream = StreamOptions(use_fix=not getattr(args, "no_fix", False), fix_until=fix_until, sensors=sensors,
+                           deny=tuple(sorted(deny)))
     out = Path(getattr(args, "out", ".") or ".")
     vision = VisionOptions(mode=VisionMode(getattr(args, "vision", "auto")), cache_dir=out / ".map-cache")
     return RunOptions(modes=modes, base=base, stream=stream, vision=vision)
@@ -122,13 +136,15 @@ def digest_config(opts, **extra) -> dict:
 
 
 def run_and_report(flight, opts, out: Path, rerun_path: str | None, *, command: list[str] | None = None,
-                   config=None, strict: bool = False) -> int:
+                   config=None, strict: bool = False, autopilot=None) -> int:
     """Prepare ``out``, run, write outputs and ``complete.json``, print the table (shared with ``demo``).
 
     Args:
         command: argv recorded in complete.json (default: ``sys.argv``).
         config: what the config digest covers (default: :func:`digest_config` of ``opts``).
         strict: return 3 when an output is flagged inconsistent.
+        autopilot: the autopilot's own estimate (a Trajectory on absolute seconds, or a TUM
+            file's path): written as DIR/autopilot.tum and shown beside the modes.
 
     Returns:
         0, or 3 under ``strict`` with an inconsistent output (a warning line names them either way).
@@ -136,21 +152,27 @@ def run_and_report(flight, opts, out: Path, rerun_path: str | None, *, command: 
     from vgnav.estimation.stream import groundtruth_trajectory
     from vgnav.io.results_dir import prepare_results_dir, write_complete
     from vgnav.progress import Progress
-    from vgnav.runner import comparison_table, inconsistent_outputs, run_flight, write_outputs
+    from vgnav.runner import (comparison_table, denial_summary, inconsistent_outputs, reference_of, run_flight,
+                              write_autopilot, write_outputs)
 
     out = prepare_results_dir(out)
     with Progress(len(opts.modes), "estimating") as bar:
         outcomes = run_flight(flight, opts, progress=lambda _m: bar.update(1))
-    written = write_outputs(flight, outcomes, out)
+    track, ap_file = write_autopilot(flight, autopilot, out, opts)
+    tracks = (track,) if track is not None else ()
+    denial = denial_summary(opts, flight)
+    written = write_outputs(flight, outcomes, out, tracks, denial) + ([ap_file] if ap_file is not None else [])
     if rerun_path is not None:
         from vgnav.viz.rerun_log import log_comparison
 
         gt = groundtruth_trajectory(flight)
-        log_comparison(rerun_path, gt, {m.value: (o.result.final, o.result.online) for m, o in outcomes.items()})
+        results = {m.value: (o.result.final, o.result.online) for m, o in outcomes.items()}
+        results.update({tr.name: (tr.traj, None) for tr in tracks})
+        log_comparison(rerun_path, gt, results)
         written.append(Path(rerun_path))
     write_complete(out, command=command if command is not None else list(sys.argv),
                    config=config if config is not None else digest_config(opts), files=written)
-    print(comparison_table(outcomes))
+    print(comparison_table(outcomes, tracks, reference=reference_of(flight)[1], denial=denial))
     print(f"wrote {len(written)} files to {out}" + (f" and {rerun_path}" if rerun_path else "")
           + f"; {out / 'complete.json'} marks them complete", file=sys.stderr)
     bad = inconsistent_outputs(outcomes)
@@ -164,11 +186,15 @@ def run_and_report(flight, opts, out: Path, rerun_path: str | None, *, command: 
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``vgnav run``."""
-    from vgnav.loaders import digest_extra, load_any
+    from vgnav.loaders import digest_extra, load_log
     from vgnav.loaders import options_from_args as load_options
+    from vgnav.loaders.convert import AUTOPILOT_TUM
 
     opts = options_from_args(args, parse_modes(args.mode))
-    flight = load_any(args.flight, load_options(args))  # a flight directory, a PX4 .ulg or an ArduPilot .bin
+    loaded = load_log(args.flight, load_options(args))  # a flight directory, a PX4 .ulg or an ArduPilot .bin
+    autopilot = loaded.autopilot
+    if autopilot is None and (Path(args.flight) / AUTOPILOT_TUM).is_file():  # a converted log
+        autopilot = Path(args.flight) / AUTOPILOT_TUM
     config = digest_config(opts, flight=str(Path(args.flight).resolve()), **digest_extra(args.flight, load_options(args)))
-    return run_and_report(flight, opts, Path(args.out), args.rerun, command=command_of(args), config=config,
-                          strict=bool(getattr(args, "strict", False)))
+    return run_and_report(loaded.flight, opts, Path(args.out), args.rerun, command=command_of(args), config=config,
+                          strict=bool(getattr(args, "strict", False)), autopilot=autopilot)

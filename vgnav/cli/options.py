@@ -110,6 +110,27 @@ def integer(lo: int, hi: int, *, unit: str = "", what: str = "an integer") -> Ca
     return parse
 
 
+def time_window(rng: Range = TIME_S) -> Callable[[str], tuple[float, float]]:
+    """An argparse ``type=`` for ``A:B`` (seconds, both in ``rng``, A < B): ``--deny A:B``."""
+
+    def parse(text: str) -> tuple[float, float]:
+        parts = str(text).split(":")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            a, b = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected A:B, two numbers of seconds in {rng}, got {text!r}") from None
+        if a not in rng or b not in rng:
+            raise argparse.ArgumentTypeError(f"expected A:B with A and B in {rng}, got {text!r}")
+        if not a < b:
+            raise argparse.ArgumentTypeError(f"expected A:B with A < B (B is the end), got {text!r}")
+        return (a, b)
+
+    parse.__name__ = "time window"
+    return parse
+
+
 def check_number(option: str, label: str, value: float, rng: Range) -> float:
     """``value`` if it lies in ``rng``, else VgnavError ``"<option>: <label> must be in <rng>, got <value>"``."""
     if value is None or value not in rng:

@@ -35,6 +35,9 @@ class StreamOptions:
 
     use_fix: bool = True
     fix_until: float | None = None
+    #: ``--deny A:B`` windows [s since the first IMU sample]: fixes captured in [A, B) are
+    #: withheld (vgnav.estimation.denial.deny_fixes, applied by vgnav.runner.run_flight).
+    deny: tuple[tuple[float, float], ...] = ()
     robust_fixes: bool = True
     sensors: Mapping[str, Any] = field(default_factory=dict)
 
