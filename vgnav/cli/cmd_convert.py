@@ -53,12 +53,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "FLIGHT/autopilot.tum (the autopilot's own estimate) and FLIGHT/gnss_track.tum (the GNSS "
                     "fixes, a position reference). 'vgnav run LOG' and 'vgnav run FLIGHT' give the same "
                     "outputs. Written atomically. See docs/logs.md.")
-    p.add_argument("log", metavar="LOG", help="PX4 .ulg or ArduPilot .bin file")
+    p.add_argument("log", metavar="LOG", help="PX4 .ulg or ArduPilot .bin file (with --fixes-from-truth: a flight directory)")
     p.add_argument("--out", required=True, type=output_dir, metavar="FLIGHT",
                    help="output flight directory (must not exist or be empty, unless --overwrite)")
     p.add_argument("--overwrite", action="store_true", help="replace FLIGHT if it already holds a flight")
     p.add_argument("--name", default=None, help="flight name in flight.yaml (default: the log's file name)")
     add_log_options(p)
+    t = p.add_argument_group("fixes from ground truth (LOG is then a flight directory, e.g. a EuRoC sequence)")
+    t.add_argument("--fixes-from-truth", action="store_true",
+                   help="write LOG (a flight directory) to FLIGHT with fix0 = its ground truth sampled at --fix-rate "
+                        "plus Gaussian noise of --fix-sigma per axis (no delay); the truth also becomes the flight's "
+                        "ground truth when it has none. For flights without GNSS (EuRoC). docs/logs.md")
+    t.add_argument("--truth", default=None, metavar="FILE",
+                   help="the truth to use (TUM or EuRoC CSV; default: the flight's ground truth, else the only *.tum "
+                        "file next to mav0/)")
+    t.add_argument("--fix-rate", type=number(0.0, 100.0, lo_open=True, unit="Hz"), default=1.0, metavar="HZ",
+                   help="rate of the truth fixes, in (0, 100] Hz (default: 1)")
+    t.add_argument("--fix-sigma", type=number(0.0, 1000.0, lo_open=True, unit="m"), default=0.5, metavar="M",
+                   help="noise standard deviation per axis [m], also the fixes' sigma, in (0, 1000] (default: 0.5)")
+    t.add_argument("--seed", type=integer(0, 2 ** 32 - 1), default=0, metavar="N",
+                   help="random seed of the noise (default: 0; the same seed writes the same fixes)")
     p.set_defaults(func=run)
     # run and info take logs too; their parsers are registered before this one.
     for name, fixes in (("run", True), ("info", False)):
@@ -69,6 +83,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``vgnav convert``."""
+    if args.fixes_from_truth:
+        return _run_truth_fixes(args)
     from vgnav.loaders import options_from_args
     from vgnav.loaders.convert import AUTOPILOT_TUM, GNSS_TRACK_TUM, convert_log
     from vgnav.sensors import plugin
@@ -84,4 +100,21 @@ def run(args: argparse.Namespace) -> int:
           file=sys.stderr)
     for w in loaded.warnings:
         print(f"warning: {w}", file=sys.stderr)
+    return 0
+
+
+def _run_truth_fixes(args: argparse.Namespace) -> int:
+    """``vgnav convert FLIGHT --out F --fixes-from-truth``."""
+    from vgnav.errors import VgnavError
+    from vgnav.loaders import options_from_args
+    from vgnav.loaders.truth_fixes import TruthFixOptions, convert_with_truth_fixes
+
+    bad = options_from_args(args).log_specific
+    if bad:
+        raise VgnavError(f"{', '.join(bad)}: flight-log options; --fixes-from-truth reads a flight directory")
+    f = convert_with_truth_fixes(args.log, args.out, TruthFixOptions(args.fix_rate, args.fix_sigma, args.seed),
+                                 truth=args.truth, overwrite=args.overwrite, name=args.name)
+    rec = f.extra["fixes_from_truth"]
+    print(f"wrote {args.out}: imu0 {len(f.imu.stamps_ns)}, fix0 {rec['count']} fixes from {rec['truth']} at "
+          f"{rec['rate_hz']:g} Hz, sigma {rec['sigma_m']:g} m, seed {rec['seed']}", file=sys.stderr)
     return 0
