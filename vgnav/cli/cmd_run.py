@@ -40,6 +40,11 @@ def add_estimator_options(p: argparse.ArgumentParser) -> None:
                    metavar="S",
                    help=f"window of the EKF-compatible filter in seconds, in {FILTER_LAG_S}; must exceed the "
                         f"largest fix delay for --delay-policy capture (default: {D.FILTER_LAG_S:g})")
+    p.add_argument("--imu-noise", choices=D.IMU_NOISE_MODES, default=D.IMU_NOISE,
+                   help="IMU white-noise densities: 'auto' scales those of imu0/sensor.yaml by the noise measured "
+                        "in the flight's own IMU samples (batch: over the whole flight; online modes: from the "
+                        "samples up to each moment; never below the file's values), 'fixed' keeps the file's "
+                        f"values (default: {D.IMU_NOISE}; the scale goes into metrics.json as imu_noise)")
     p.add_argument("--vision", choices=D.VISION_MODES, default="auto",
                    help="camera front-end: 'landmarks' (known landmarks -> COPOSIT poses, VAL), 'satloc' "
                         "(satellite map fixes + homography VO + flow velocity), 'none', or 'auto' (landmarks "
@@ -56,6 +61,7 @@ def add_estimator_options(p: argparse.ArgumentParser) -> None:
 def options_from_args(args: argparse.Namespace, modes: tuple):
     """RunOptions from parsed arguments (validates the numbers again, for hand-made namespaces)."""
     from vgnav.estimation.config import DelayPolicy, EstimatorConfig
+    from vgnav.estimation.imu_noise import ImuNoiseConfig, ImuNoiseMode
     from vgnav.estimation.stream import StreamOptions
     from vgnav.estimation.timeline import TimelineConfig
     from vgnav.pipelines.flight_vision import VisionMode, VisionOptions
@@ -67,7 +73,8 @@ def options_from_args(args: argparse.Namespace, modes: tuple):
     check_number("--filter-lag", "filter lag", args.filter_lag, FILTER_LAG_S)
     base = EstimatorConfig(delay_policy=DelayPolicy(args.delay_policy),
                            timeline=TimelineConfig(keyframe_rate_hz=args.keyframe_rate),
-                           fixed_lag=args.lag, filter_lag=args.filter_lag)
+                           fixed_lag=args.lag, filter_lag=args.filter_lag,
+                           imu_noise=ImuNoiseConfig(mode=ImuNoiseMode(getattr(args, "imu_noise", D.IMU_NOISE))))
     fix_until = getattr(args, "fix_until", None)
     if fix_until is not None:
         check_number("--fix-until", "fix-until time", fix_until, TIME_S)

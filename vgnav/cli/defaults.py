@@ -18,6 +18,8 @@ DELAY_POLICY = "capture"
 KEYFRAME_RATE_HZ = 5.0
 FIXED_LAG_S = 5.0
 FILTER_LAG_S = 0.8
+IMU_NOISE_MODES = ("auto", "fixed")  # --imu-noise (vgnav.estimation.imu_noise.ImuNoiseMode)
+IMU_NOISE = "auto"
 
 # vgnav.metrics.align.Alignment, vgnav.metrics.stats.SUCCESS_THRESHOLD_M
 ALIGNMENTS = ("none", "se3", "sim3", "affine", "affine-axis")

@@ -68,6 +68,8 @@ class FlightSummary:
         streams: one entry per sensor present, IMU first.
         landmark_count: rows of landmarks.csv (None without the file).
         extra_keys: further flight.yaml keys.
+        warnings: one line per coverage problem (e.g. the IMU ends long before the other
+            sensors: their data after it cannot be used).
     """
 
     name: str
@@ -78,6 +80,7 @@ class FlightSummary:
     streams: tuple[StreamSummary, ...]
     landmark_count: int | None
     extra_keys: tuple[str, ...]
+    warnings: tuple[str, ...] = ()
 
     def stream(self, sensor: str) -> StreamSummary | None:
         """The summary of ``sensor`` (None when absent)."""
@@ -139,7 +142,28 @@ def summarize(flight: Flight) -> FlightSummary:
         name=flight.name, path=str(flight.path) if flight.path is not None else None,
         origin=flight.origin, t0_ns=int(t0), duration_s=imu.span_s, streams=tuple(streams),
         landmark_count=len(flight.landmarks.names) if flight.landmarks is not None else None,
-        extra_keys=tuple(str(k) for k in flight.extra))
+        extra_keys=tuple(str(k) for k in flight.extra), warnings=coverage_warnings(streams))
+
+
+#: The IMU may start later / end earlier than the other sensors by this much before it is reported [s].
+IMU_COVERAGE_TOL_S = 1.0
+
+
+def coverage_warnings(streams: list[StreamSummary] | tuple[StreamSummary, ...]) -> tuple[str, ...]:
+    """Lines for an IMU (``streams[0]``) that ends more than :data:`IMU_COVERAGE_TOL_S` before
+    the last stamp of another measurement stream (ground truth excluded): the estimator has
+    no state after the IMU's last sample."""
+    if not streams or streams[0].count == 0:
+        return ()
+    imu = streams[0]
+    others = [s for s in streams[1:] if s.sensor != "groundtruth" and s.count]
+    if not others:
+        return ()
+    last = max(others, key=lambda s: s.end_s)
+    if last.end_s - imu.end_s <= IMU_COVERAGE_TOL_S:
+        return ()
+    return (f"imu0 ends at {imu.end_s:.3f} s, {last.end_s - imu.end_s:.3g} s before {last.sensor} "
+            f"(last at {last.end_s:.3f} s): measurements after the IMU's end cannot be used",)
 
 
 def summary_to_dict(summary: FlightSummary) -> dict[str, Any]:
@@ -147,6 +171,7 @@ def summary_to_dict(summary: FlightSummary) -> dict[str, Any]:
     d = dataclasses.asdict(summary)
     d["streams"] = [dataclasses.asdict(s) for s in summary.streams]
     d["extra_keys"] = list(summary.extra_keys)
+    d["warnings"] = list(summary.warnings)
     return d
 
 
@@ -189,4 +214,5 @@ def format_summary(summary: FlightSummary) -> str:
             out.append(f"{s.sensor} path length: {s.path_length_m:.3f} m")
     if summary.landmark_count is not None:
         out.append(f"landmarks: {summary.landmark_count}")
+    out += [f"warning: {w}" for w in summary.warnings]
     return "\n".join(out)
