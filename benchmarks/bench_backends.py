@@ -261,17 +261,20 @@ def bench_filter(stream: MeasurementStream, repeat: int, final_covariance: bool 
 
 def bench_batch(stream: MeasurementStream, repeat: int, duration: float) -> None:
     captured: dict = {}
-    real = driver.batch_optimize
+    real = driver.solve_run_graph
 
-    def spy(graph, initial, cfg):
+    def spy(factors, initial, keys, **kw):
         t0 = time.perf_counter()
-        out = real(graph, initial, cfg)
-        captured.update(graph=graph, initial=initial, cfg=cfg, lm=time.perf_counter() - t0)
+        out = real(factors, initial, keys, **kw)
+        graph = gtsam.NonlinearFactorGraph()
+        for f in factors:
+            graph.add(f)
+        captured.update(graph=graph, initial=initial, cfg=SmootherConfig(), lm=time.perf_counter() - t0)
         return out
 
     walls, lms = [], []
     for _ in range(repeat):
-        with mock.patch.object(driver, "batch_optimize", spy):
+        with mock.patch.object(driver, "solve_run_graph", spy):
             t0 = time.perf_counter()
             res = run_estimator(stream, EstimatorConfig(mode=EstimatorMode.BATCH, final_covariance=False))
             walls.append(time.perf_counter() - t0)
@@ -291,7 +294,7 @@ def bench_batch(stream: MeasurementStream, repeat: int, duration: float) -> None
           f"{opt.iterations()} LM iterations):")
     print(f"  vgnav run_estimator(BATCH) wall: best {min(walls):.2f} s (runs: "
           f"{', '.join(f'{w:.2f}' for w in walls)})")
-    print(f"    of which batch_optimize (LM): best {min(lms):.2f} s; the rest is the causal pass "
+    print(f"    of which solve_run_graph (LM): best {min(lms):.2f} s; the rest is the causal pass "
           f"that builds the graph and the initial values")
     print(f"  bare gtsam.LevenbergMarquardtOptimizer, same graph/initial/params: best {min(bare):.2f} s; "
           f"ratio LM {min(lms) / min(bare):.2f}, whole run {min(walls) / min(bare):.2f}")

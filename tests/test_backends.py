@@ -264,8 +264,7 @@ def test_fixed_lag_position_covariance_cached_once_marginalised():
 def test_isam2_agrees_with_batch():
     cfg = SmootherConfig(relinearize_threshold=1e-3, relinearize_skip=1)
     tl, be, _ = _stationary_chain(None, seconds=3.0, fixes="noisy", rng=np.random.default_rng(2), cfg=cfg)
-    for _ in range(3):  # a few more iSAM2 iterations (each update is a single Gauss-Newton step)
-        be._solver.update()
+    be.finalize(3)  # a few more iSAM2 iterations (each update is a single Gauss-Newton step)
     graph, values = be.factors_and_values()
     assert graph.size() > 2 * len(tl.chain)
     batch = batch_optimize(graph, values, SmootherConfig(lm_max_iterations=100))

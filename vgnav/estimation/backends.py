@@ -107,6 +107,7 @@ class IncrementalBackend:
         self._newest = -np.inf
         self._updates_since_prune = 0
         self._values = gtsam.Values()                 # last good estimate (for rebuilds)
+        self._live_cache: dict[int, StateEstimate] = {}  # estimates read since the last solver change
         self.rebuilds = 0
         self.reset_times: list[float] = []            # newest state time of each divergence reset [s]
         self._make()
@@ -130,6 +131,7 @@ class IncrementalBackend:
         """Apply one update (new factors/values, removals)."""
         if upd.empty():
             return
+        self._live_cache.clear()
         self._newest = max([self._newest, *upd.timestamps.values()])
         newest = self._newest
         # Cache estimates of states about to leave the fixed-lag window.
@@ -296,6 +298,7 @@ class IncrementalBackend:
 
     def _rebuild_from(self, factors: dict[int, gtsam.NonlinearFactor], marginal: list[gtsam.NonlinearFactor],
                       values: gtsam.Values, key_time: dict[int, float]) -> None:
+        self._live_cache.clear()
         self._make()
         live = set(key_time) if self.cfg.lag is not None else None
         graph = gtsam.NonlinearFactorGraph()
@@ -333,10 +336,17 @@ class IncrementalBackend:
         return out
 
     def estimate(self, i: int) -> StateEstimate:
-        """Current estimate of state i (cached value once marginalised)."""
+        """Current estimate of state i (cached value once marginalised).
+
+        A live state's estimate is read from the solver once per solver change (the
+        driver asks for the same states many times between two updates)."""
+        hit = self._live_cache.get(i)
+        if hit is not None:
+            return hit
         if X(i) in self._key_time or (self.cfg.lag is None and self._isam.valueExists(X(i))):
             keys = [X(i), V(i), B(i)] + [b.key(i) for b in self.blocks if self._isam.valueExists(b.key(i))]
-            return read_state(self._estimate_keys(keys), i, self.blocks)
+            est = self._live_cache[i] = read_state(self._estimate_keys(keys), i, self.blocks)
+            return est
         if i in self._cache:
             return self._cache[i]
         raise KeyError(f"state {i} is unknown to the smoother")
@@ -373,6 +383,7 @@ class IncrementalBackend:
         """
         if self.cfg.lag is not None:
             return
+        self._live_cache.clear()
         for _ in range(iterations):
             try:
                 self._solver.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, None, None, True)
@@ -426,23 +437,6 @@ def _estimate_one(solver, key: int, blocks: tuple[StateBlock, ...] = ()) -> gtsa
     out = gtsam.Values()
     out.insert(key, getattr(solver, "calculateEstimate" + _key_type(key, blocks))(key))
     return out
-
-
-def batch_position_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-                               indices: list[int]) -> list[np.ndarray]:
-    """World position covariances of X(i) at a batch solution.
-
-    ``gtsam.Marginals`` only offers Cholesky, which can fail on IMU graphs;
-    then one QR iSAM2 pass over the whole graph at the solution is used.
-    """
-    try:
-        m = gtsam.Marginals(graph, values)
-        get = m.marginalCovariance
-    except RuntimeError:
-        isam = gtsam.ISAM2(isam2_params(SmootherConfig()))
-        isam.update(graph, values)
-        get = isam.marginalCovariance
-    return [position_covariance_world(values.atPose3(X(i)), get(X(i))) for i in indices]
 
 
 def batch_optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
