@@ -250,6 +250,7 @@ def _yaw(q_wxyz: np.ndarray) -> np.ndarray:
 def _run_hover(monkeypatch, yaw_error_deg: float, yaw_sigma: float | None):
     """Online yaw error [deg] vs time, and the final hard-iron estimate of the last state."""
     import vgnav.estimation.driver as D
+    import vgnav.estimation.startup as S
     from vgnav.estimation.config import EstimatorConfig, EstimatorMode
     from vgnav.estimation.initialize import InitConfig
     from vgnav.estimation.stream import flight_stream, groundtruth_trajectory
@@ -261,7 +262,7 @@ def _run_hover(monkeypatch, yaw_error_deg: float, yaw_sigma: float | None):
     if yaw_sigma is not None:
         # InitConfig has no yaw-sigma option, and a start with a known heading at rest from
         # a single fix gets 0.1 rad: loosen only the yaw sigma of the initialiser's prior.
-        real = D.try_initialize
+        real = S.try_initialize
 
         def loose(*args, **kwargs):
             out = real(*args, **kwargs)
@@ -270,7 +271,7 @@ def _run_hover(monkeypatch, yaw_error_deg: float, yaw_sigma: float | None):
             t0, prior = out
             return t0, replace(prior, sigma_rot=(*prior.sigma_rot[:2], yaw_sigma))
 
-        monkeypatch.setattr(D, "try_initialize", loose)
+        monkeypatch.setattr(S, "try_initialize", loose)
     # RunResult carries no nuisance blocks: record the final states' estimates on the way out.
     seen: list = []
     real_traj = D._to_trajectory

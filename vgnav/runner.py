@@ -299,7 +299,10 @@ def metrics_dict(outcomes: dict[EstimatorMode, ModeOutcome], tracks: tuple[Track
                        "faults": [{"kind": e.kind, "t_start_s": e.t_start, "t_end_s": e.t_end,
                                    "count": e.count, "detail": e.detail} for e in oc.result.faults]},
             "innovations": _innovation_stats(oc.result),
+            "imu_noise": None if oc.result.imu_noise is None else oc.result.imu_noise.to_dict(),
         }
+        if getattr(st, "batch", None) is not None:  # batch: how LM ended (docs/estimation.md)
+            out[mode.value]["convergence"] = st.batch.as_dict()
         if oc.denied_final is not None or oc.denied_online is not None:
             out[mode.value]["denied"] = {"final": oc.denied_final, "online": oc.denied_online}
     for tr in tracks:

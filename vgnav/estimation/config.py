@@ -7,6 +7,7 @@ from enum import Enum
 
 from vgnav.estimation.backends import SmootherConfig
 from vgnav.estimation.factors import ImuModelConfig
+from vgnav.estimation.imu_noise import ImuNoiseConfig
 from vgnav.estimation.filter import FilterConfig
 from vgnav.estimation.initialize import InitConfig
 from vgnav.estimation.timeline import TimelineConfig
@@ -43,6 +44,9 @@ class EstimatorConfig:
         mode: back-end.
         delay_policy: handling of delayed measurements.
         imu: IMU model (noise from sensor.yaml).
+        imu_noise: the IMU white-noise scale (:mod:`vgnav.estimation.imu_noise`): FIXED (the
+            library default) keeps ``imu.noise``; AUTO estimates the scale from the stream's IMU
+            and applies it (batch: the whole flight's; online modes: causally).
         timeline: keyframe schedule and state insertion.
         smoother: iSAM2 / fixed-lag / batch options.
         filter: EKF-compatible filter options.
@@ -59,11 +63,15 @@ class EstimatorConfig:
         fix_gate_quantile: the gate's chi-square(3) quantile (0.999: NIS 16.3).
         fix_reset_after: fixes rejected for this long while arriving reset the estimate
             to them (PX4 EKF2-style; a gate can never starve the estimator) [s].
+        batch_outlier_rounds: batch: rounds of "drop the fixes whose residual at the
+            solution fails the gate (``fix_gate_quantile``), re-solve" (0: none); the
+            graph-building pass's online gate has removed the gross outliers already.
     """
 
     mode: EstimatorMode = EstimatorMode.FIXED_LAG
     delay_policy: DelayPolicy = DelayPolicy.CAPTURE
     imu: ImuModelConfig = field(default_factory=ImuModelConfig)
+    imu_noise: ImuNoiseConfig = field(default_factory=ImuNoiseConfig)
     timeline: TimelineConfig = field(default_factory=TimelineConfig)
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
@@ -76,3 +84,4 @@ class EstimatorConfig:
     fix_gate: bool = True
     fix_gate_quantile: float = 0.999
     fix_reset_after: float = 5.0
+    batch_outlier_rounds: int = 2

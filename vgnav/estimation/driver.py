@@ -20,24 +20,21 @@ import gtsam
 import numpy as np
 
 from vgnav.estimation import factors as F
-from vgnav.estimation.backends import (
-    IncrementalBackend,
-    batch_optimize,
-    batch_position_covariances,
-    read_state,
-)
+from vgnav.estimation.backends import IncrementalBackend, read_state
+from vgnav.estimation.batch import BatchReport, solve_run_graph
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
 from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
 from vgnav.estimation.frontend import FrameFrontend, NavPrediction
+from vgnav.estimation.fix_clock import check_fix_clock
 from vgnav.estimation.faults import ResetMonitor, drop_duplicate_fixes, split_fixes_outside
 from vgnav.estimation.health import FaultEvent, HealthTrack, Innovation, covariance_ok, health_track
-from vgnav.estimation.initialize import try_initialize
+from vgnav.estimation.imu_noise import ImuNoiseEstimate, apply_imu_noise
 from vgnav.estimation.measurements import (
-    HeadingFix,
     LandmarkPoseFix,
     PositionFix,
     arrival_time,
 )
+from vgnav.estimation.startup import StartDecision, Startup
 from vgnav.estimation.timeline import GraphUpdate, StateEstimate, StateTimeline
 from vgnav.sensors.base import Attach, MonitorContext, StateBlock, blocks_of, is_binary
 from vgnav.trajectory import Trajectory, xyzw_to_wxyz
@@ -75,6 +72,7 @@ class RunStats:
     wall_time: float = 0.0
     t_init: float | None = None          # time of the first state [s]
     t_online_start: float | None = None  # capture time of the newest measurement used to initialise [s]
+    batch: BatchReport | None = None     # batch mode: how its Levenberg-Marquardt solve ended
 
 
 @dataclass(frozen=True)
@@ -90,6 +88,7 @@ class RunResult:
         health_final, health_online: health flags of ``final`` / ``online`` (no ground truth used).
         innovations: the absolute measurements' innovations against the online prediction.
         faults: every fault event (the stream's and those found while estimating).
+        imu_noise: the IMU white-noise scale used (:mod:`vgnav.estimation.imu_noise`).
     """
 
     mode: EstimatorMode
@@ -101,6 +100,7 @@ class RunResult:
     health_online: HealthTrack | None = None
     innovations: tuple[Innovation, ...] = ()
     faults: tuple[FaultEvent, ...] = ()
+    imu_noise: ImuNoiseEstimate | None = None
 
 
 def _to_trajectory(times: list[float], ests: list[StateEstimate], covs: list[np.ndarray | None] | None
@@ -140,7 +140,7 @@ class _Run:
             if horizon <= 0:
                 raise ValueError("fixed lag must exceed 0.5 s plus the largest measurement delay")
             tl = replace(tl, split=True, horizon=horizon, blocks=blocks)
-            # batch: the fixed-lag pass only builds the graph and LM's start; the final
+            # batch: the pre-pass only builds the graph and LM's start; the final
             # covariances come from the LM solution, so it caches none
             cache = cfg.final_covariance and mode is not EstimatorMode.BATCH
             self.backend = IncrementalBackend(replace(cfg.smoother, lag=lag, cache_covariances=cache),
@@ -279,13 +279,31 @@ class _Run:
                 self.innovations.append(innovation)
         return True
 
+    def prime_monitors(self, seen: list, t0: float) -> None:
+        """Show each per-run monitor that has a ``prime(samples, t0)`` the measurements of
+        its class that arrived before the start (first state at ``t0``; e.g. the barometer
+        finds a jump among them); the fault events it returns are recorded."""
+        by_cls: dict[type, list] = {}
+        for m in seen:
+            by_cls.setdefault(type(m), []).append(m)
+        for cls, ms in by_cls.items():
+            mon_cls = getattr(cls, "monitor", None)
+            if mon_cls is None or not hasattr(mon_cls, "prime"):
+                continue
+            mon = self.monitors.get(mon_cls)
+            if mon is None:
+                mon = self.monitors[mon_cls] = mon_cls()
+            for ev in mon.prime(ms, t0) or ():
+                self.faults.append(ev)
+                warnings.warn(ev.detail)
+
     def _monitor(self, m, mon_cls):
         """Run ``m`` through its class's per-run fault monitor (None: withheld)."""
         mon = self.monitors.get(mon_cls)
         if mon is None:
             mon = self.monitors[mon_cls] = mon_cls()
         ctx = self._monitor_context(m.t)
-        if ctx is None:
+        if ctx is None and not getattr(mon, "accepts_no_context", False):
             return m
         out, event = mon.check(m, ctx)
         if event is not None:
@@ -322,7 +340,7 @@ class _Run:
             sig = np.full(3, 2.0) if cov is None else np.sqrt(np.maximum(np.diag(cov), 0.0))
             self._sigma_cache = {s: sig}  # one marginal per state that a monitored measurement uses
         return MonitorContext(t=float(t), p_world=p, v_world=np.asarray(est.nav.velocity()), sigma_p=sig,
-                              block_values=dict(est.nuisance))
+                              block_values=dict(est.nuisance), seconds_unaided=float(t) - float(self.last_aid))
 
     def _gate_fix(self, m: PositionFix, innovation: Innovation | None) -> PositionFix | None:
         """The fix to add (None: rejected by the innovation gate).
@@ -410,9 +428,6 @@ class _Run:
         idx = list(tl.chain)
         times = [tl.state_time[i] for i in idx]
         if self.batch_factors is not None:
-            graph = gtsam.NonlinearFactorGraph()
-            for h in sorted(self.batch_factors):
-                graph.add(self.batch_factors[h])
             initial = gtsam.Values()
             ests = self.backend.final_estimates(list(tl.state_time))
             for i, e in ests.items():
@@ -421,8 +436,10 @@ class _Run:
                 initial.insert(F.B(i), e.bias)
                 for blk in self.blocks:
                     initial.insert(blk.key(i), blk.to_gtsam(e.block_value(blk)))
-            result = batch_optimize(graph, initial, self.cfg.smoother)
-            covs = batch_position_covariances(graph, result, idx) if self.cfg.final_covariance else None
+            result, covs, self.stats.batch = solve_run_graph(
+                [self.batch_factors[h] for h in sorted(self.batch_factors)], initial, [F.X(i) for i in idx],
+                max_iterations=self.cfg.smoother.lm_max_iterations, gate_quantile=self.cfg.fix_gate_quantile,
+                outlier_rounds=self.cfg.batch_outlier_rounds, covariances=self.cfg.final_covariance)
             return times, [read_state(result, i, self.blocks) for i in idx], covs
         if hasattr(self.backend, "finalize"):
             self.backend.finalize()
@@ -483,6 +500,24 @@ def screen_stream(stream: MeasurementStream) -> MeasurementStream:
                    faults=tuple(stream.faults) + tuple(events))
 
 
+def _with_block_means(prior, blocks, seen: list, t0: float):
+    """The start prior with each block's start value from the measurements seen before
+    the start (a measurement class's ``block_start_value(block, samples, prior, t0)``;
+    None keeps the block's prior mean). Causal: only what arrived before the start."""
+    means = dict(prior.block_means)
+    by_cls: dict[type, list] = {}
+    for m in seen:
+        by_cls.setdefault(type(m), []).append(m)
+    for blk in blocks:
+        for cls, ms in by_cls.items():
+            fn = getattr(cls, "block_start_value", None)
+            if fn is not None and blk in getattr(cls, "blocks", ()):
+                v = fn(blk, ms, prior, t0)
+                if v is not None:
+                    means[blk.letter] = v
+    return replace(prior, block_means=means) if means != prior.block_means else prior
+
+
 def run_blocks(stream: MeasurementStream, cfg: EstimatorConfig,
                frontends: tuple[FrameFrontend, ...] = ()) -> tuple[StateBlock, ...]:
     """The nuisance blocks of a run: those its measurements (and front-ends) declare,
@@ -519,6 +554,7 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
         # the filter starts at the window's last fix with the fitted prior instead.
         cfg = replace(cfg, init=replace(cfg.init, anchor_first=False))
     stream = screen_stream(stream)
+    cfg, noise_est = apply_imu_noise(cfg, stream)
     run = _Run(cfg, run_blocks(stream, cfg, frontends))
     seq = itertools.count()
     # Queue of (arrival, capture, seq, measurement or (frontend, frame index)).
@@ -532,10 +568,10 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
         raise ValueError("the stream needs IMU samples")
     fed = 0
     started = False
-    fixes_seen: list[PositionFix] = []
-    poses_seen: list[LandmarkPoseFix] = []
-    headings_seen: list[HeadingFix] = []  # cannot start the estimator, but are used once it has
     tl = run.timeline
+    # start-up (vgnav.estimation.startup): when the graph starts, and the GSF's output before
+    startup = Startup(cfg.init, imu_t, gyro, accel, cfg.imu.body_T_imu, 1.0 / tl.cfg.keyframe_rate_hz,
+                      tl.cfg.attach_tolerance)
 
     def feed_until(t_end: float) -> None:
         nonlocal fed
@@ -552,6 +588,36 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
             if started:
                 run.apply(tl.advance(run.estimate))
                 _retry_pending()
+
+    def _start(dec: StartDecision) -> None:
+        nonlocal started
+        t0, prior = dec.t0, dec.prior
+        # The timeline starts at t0: keep the IMU from the sample covering t0 on.
+        k0 = max(int(np.searchsorted(imu_t, t0, side="right")) - 1, 0)
+        tl.reset_imu(imu_t[k0:fed], gyro[k0:fed], accel[k0:fed])
+        pre = startup.pre_states(t0)  # the GSF's output before the start (heading not known yet)
+        if cfg.mode.online:
+            for s in pre:
+                run.online_t.append(float(s.state.t))
+                run.online_est.append(Startup.estimate_of(s))
+                run.online_cov.append(s.state.cov_p if cfg.online_covariance else None)
+                run.online_yaw_sigma.append(float(s.state.yaw_sigma))
+                run.online_last_aid.append(float(s.last_aid))
+        prior = _with_block_means(prior, run.blocks, startup.others, t0)
+        run.prime_monitors(startup.others, t0)
+        run.apply(tl.start(t0, prior))
+        run.stats.t_init = float(pre[0].state.t) if pre else t0
+        run.stats.t_online_start = float(startup.t_first) if pre else dec.t_newest
+        started = True
+        # the fixes / poses seen before the start aid the first states (through the prior)
+        run.aid_times += [float(f.t) for f in startup.fixes + startup.poses]
+        run.last_aid = max(run.last_aid, float(dec.t_newest))
+        # Measurements already seen and not in the prior are used now, in capture order and
+        # before the keyframes up to "now" exist (so none falls behind the horizon).
+        for f in sorted(startup.fixes + startup.poses + startup.headings, key=lambda f: f.t):
+            if f.t >= dec.attach_from and not run.attach(f):
+                run.pending.append(f)
+        run.apply(tl.advance(run.estimate))
 
     def _retry_pending() -> None:
         if not run.pending:
@@ -583,47 +649,20 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
                 heapq.heappush(queue, (max(arrival_time(out), a), out.t, next(seq), out))
             continue
         if not started:
-            if isinstance(m, PositionFix):
-                fixes_seen.append(m)
-            elif isinstance(m, LandmarkPoseFix):
-                poses_seen.append(m)
-            elif isinstance(m, HeadingFix):
-                headings_seen.append(m)
-                continue
-            else:
-                continue
-            t_last = (fixes_seen or poses_seen)[-1].t
-            win = (imu_t >= t_last - cfg.init.window) & (imu_t <= t_last)
-            init = try_initialize(fixes_seen, poses_seen, accel[win], cfg.init)
-            if init is None:
-                continue
-            t0, prior = init
-            # The timeline starts at t0: keep the IMU from the sample covering t0 on.
-            k0 = max(int(np.searchsorted(imu_t, t0, side="right")) - 1, 0)
-            tl.reset_imu(imu_t[k0:fed], gyro[k0:fed], accel[k0:fed])
-            run.apply(tl.start(t0, prior))
-            run.stats.t_init = t0
-            run.stats.t_online_start = t_last
-            started = True
-            # the fixes / poses of the initialisation window aid the first states (through the prior)
-            run.aid_times += [float(f.t) for f in fixes_seen + poses_seen]
-            run.last_aid = max(run.last_aid, float(t_last))
-            # Measurements already seen are used now, in capture order and before
-            # the keyframes up to "now" exist (so none falls behind the horizon).
-            # With anchor_first the prior is loose and the fix at t0 is added too.
-            t_min = t0 - tl.cfg.attach_tolerance if cfg.init.anchor_first else t0 + tl.cfg.attach_tolerance
-            for f in sorted(fixes_seen + poses_seen + headings_seen, key=lambda f: f.t):
-                if f.t >= t_min and not run.attach(f):
-                    run.pending.append(f)
-            run.apply(tl.advance(run.estimate))
+            dec = startup.offer(m, fed)
+            if dec is not None:
+                _start(dec)
             continue
         if not run.attach(m):
             run.pending.append(m)
         if progress is not None and n % 200 == 0:
             progress(n / max(n_total, 1))
     if not started:
-        raise ValueError("the estimator could not initialise: no usable position fix or landmark pose "
-                         "(with motion, or an initial heading)")
+        dec = startup.at_end(fed)  # the heading never converged: the GSF's output, then one graph state
+        if dec is None:
+            raise ValueError("the estimator could not initialise: no usable position fix or landmark pose "
+                             "(with motion, or an initial heading)")
+        _start(dec)
     feed_until(imu_t[-1])
     run.record_online()
     run.stats.pending_dropped = len(run.pending)
@@ -631,6 +670,11 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
     if tl.rejected_old:
         warnings.warn(f"{tl.rejected_old} measurement(s) older than the {tl.cfg.horizon:.2f} s horizon were dropped")
     times, ests, covs = run.finish()
+    pre = startup.pre_states(min(times) if times else np.inf)  # GSF output before the graph's start
+    if pre:
+        times = [float(p.state.t) for p in pre] + list(times)
+        ests = [Startup.estimate_of(p) for p in pre] + list(ests)
+        covs = None if covs is None else [p.state.cov_p for p in pre] + list(covs)
     final = _to_trajectory(times, ests, covs)
     order = np.argsort(times)
     bias = np.array([np.r_[ests[k].bias.accelerometer(), ests[k].bias.gyroscope()] for k in order]).reshape(-1, 6)
@@ -638,9 +682,16 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
     innov = tuple(run.innovations)
     cov_ok_final = None if final.cov_p is None else np.array([covariance_ok(c) for c in final.cov_p])
     faults = tuple(stream.faults) + tuple(run.faults) + (run.monitor.events() if run.monitor else ())
+    _, clock = check_fix_clock([m for m in stream.measurements if isinstance(m, PositionFix)], stream.imu_t,
+                               stream.imu_accel, final.t, final.q_wxyz, bias[:, :3])
+    if clock is not None:  # fault case B8: flagged, not re-stamped (docs/faults.md)
+        warnings.warn(f"{clock.detail}: the fixes' stamps disagree with the IMU clock (fault_time_offset)")
+        faults += (clock,)
     resets = tuple(getattr(run.backend, "reset_times", ())) + tuple(run.reset_times)
+    # final: the GSF's pre-start states carry ``init``, the graph's (smoothed) ones do not
+    yaw_final = None if not pre else np.r_[np.full(len(pre), np.inf), np.zeros(len(final.t) - len(pre))]
     health_final = health_track(final.t, np.array(run.aid_times), causal=False, cov_ok=cov_ok_final,
-                                innovations=innov, faults=faults, resets=resets)
+                                innovations=innov, faults=faults, resets=resets, yaw_sigma=yaw_final)
     health_online = None
     if cfg.mode.online:
         online = _to_trajectory(run.online_t, run.online_est, run.online_cov)
@@ -657,4 +708,4 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
     run.stats.wall_time = time.perf_counter() - wall0
     return RunResult(mode=cfg.mode, final=final, online=online, stats=run.stats, final_bias=bias,
                      health_final=health_final, health_online=health_online, innovations=innov,
-                     faults=faults)
+                     faults=faults, imu_noise=noise_est)

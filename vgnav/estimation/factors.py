@@ -14,7 +14,7 @@ barometer bias ``z``) and build their own factors in their modules.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
@@ -247,7 +247,8 @@ class StatePrior:
         sigma_accel_bias, sigma_gyro_bias: initial bias sigmas [m/s^2], [rad/s].
 
     Nuisance blocks (the barometer bias, ...) take their priors from their
-    :class:`~vgnav.sensors.base.StateBlock`.
+    :class:`~vgnav.sensors.base.StateBlock`; ``block_means`` (letter -> mean) replaces a
+    block's prior mean (e.g. the barometer's offset measured at the start).
     """
 
     world_T_body: np.ndarray
@@ -257,6 +258,7 @@ class StatePrior:
     sigma_vel: float = 1.0
     sigma_accel_bias: float = 0.1
     sigma_gyro_bias: float = 0.01
+    block_means: dict = field(default_factory=dict)
 
 
 def prior_factors(i: int, prior: StatePrior, blocks: tuple[StateBlock, ...] = ()) -> gtsam.NonlinearFactorGraph:
@@ -269,5 +271,5 @@ def prior_factors(i: int, prior: StatePrior, blocks: tuple[StateBlock, ...] = ()
     bsig = np.r_[[prior.sigma_accel_bias] * 3, [prior.sigma_gyro_bias] * 3]
     g.add(gtsam.PriorFactorConstantBias(B(i), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bsig)))
     for b in blocks:
-        g.add(b.prior_factor(i))
+        g.add(b.prior_factor(i, mean=prior.block_means.get(b.letter)))
     return g

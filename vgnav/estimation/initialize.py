@@ -11,17 +11,32 @@ Choices (documented in docs/estimation.md):
   the horizontal speed exceeds ``min_speed`` (yaw = course), else the user's
   ``initial_heading``; without any of them the estimator keeps waiting;
 * biases: zero with priors of a few times the expected turn-on bias.
+
+This is the :attr:`HeadingInit.COURSE` start (and the start with a known heading or a
+landmark pose). The default, :attr:`HeadingInit.GSF`, starts at the first fix with the
+heading unknown and takes the heading from the yaw Gaussian-sum filter
+(:mod:`vgnav.estimation.startup`, docs/yaw-alignment.md).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from enum import Enum
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vgnav.estimation.factors import StatePrior
 from vgnav.estimation.measurements import LandmarkPoseFix, PositionFix
+from vgnav.estimation.yaw_gsf_types import YawGsfConfig
+
+
+class HeadingInit(Enum):
+    """Where the initial heading (yaw) comes from when no landmark pose, magnetometer
+    heading or ``initial_heading`` gives it."""
+
+    GSF = "gsf"        # start at the first fix, yaw from the yaw-hypothesis bank once it converges
+    COURSE = "course"  # wait for straight motion faster than ``min_speed``: yaw = course
 
 
 @dataclass(frozen=True)
@@ -43,6 +58,23 @@ class InitConfig:
             the estimator only if it determines the pose this well [m], [rad] (every
             axis); looser ones (e.g. a yaw-only pose prior from a compass) wait for
             the start like any other measurement.
+        heading: where the heading comes from (see :class:`HeadingInit`); a landmark
+            pose that determines the pose, a magnetometer heading (``HeadingFix``, with
+            GSF) and ``initial_heading`` take precedence.
+        gsf: options of the yaw Gaussian-sum filter (GSF start).
+        gsf_handover_deg: the factor-graph estimator starts, with the GSF's state as its
+            prior, once the GSF's yaw sigma is below this [deg]; before, the output is the
+            GSF's (flagged ``init``). The graph's diagonal prior drops the GSF's
+            yaw-velocity correlation, so an early hand-over (at 15 deg) left the graph's
+            yaw sigma at ~13 deg on hover-then-go while the GSF reached 3 deg.
+        gsf_settle_deg, gsf_settle_s: ... or once its yaw sigma has stayed below
+            ``gsf_settle_deg`` [deg] for ``gsf_settle_s`` [s] (slow flight without
+            accelerations of ~1 m/s^2, where the gyro-bias uncertainty holds the sigma up).
+        gsf_min_yaw_sigma_deg: floor of the prior's yaw sigma taken from the GSF [deg].
+        gsf_timeout_s: ... and at the latest this long after the first fix [s], with the
+            GSF's yaw and its (wide) sigma: a flight without horizontal acceleration (a
+            straight leg, a hover) would otherwise get only the GSF's unsmoothed output;
+            the graph's states keep the ``init`` flag until their own yaw sigma is small.
     """
 
     window: float = 3.0
@@ -56,6 +88,25 @@ class InitConfig:
     sigma_gyro_bias: float = 0.003
     pose_init_max_sigma_pos: float = 10.0
     pose_init_max_sigma_rot: float = 0.2
+    heading: HeadingInit = HeadingInit.COURSE
+    gsf: YawGsfConfig = field(default_factory=YawGsfConfig)
+    gsf_handover_deg: float = 5.0
+    gsf_settle_deg: float = 15.0
+    gsf_settle_s: float = 15.0
+    gsf_min_yaw_sigma_deg: float = 1.0
+    gsf_timeout_s: float = 20.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.heading, HeadingInit):
+            raise ValueError(f"heading must be a HeadingInit, got {self.heading!r}")
+        for k in ("gsf_settle_s", "gsf_timeout_s"):
+            v = getattr(self, k)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{k} must be > 0 s, got {v!r}")
+        for k in ("gsf_handover_deg", "gsf_settle_deg", "gsf_min_yaw_sigma_deg"):
+            v = getattr(self, k)
+            if not (np.isfinite(v) and 0.0 < v < 180.0):
+                raise ValueError(f"{k} must lie in (0, 180) deg, got {v!r}")
 
 
 def roll_pitch_from_accel(accel_mean: np.ndarray) -> tuple[float, float]:
@@ -66,6 +117,22 @@ def roll_pitch_from_accel(accel_mean: np.ndarray) -> tuple[float, float]:
     """
     fx, fy, fz = np.asarray(accel_mean, float)
     return float(np.arctan2(fy, fz)), float(np.arctan2(-fx, np.hypot(fy, fz)))
+
+
+def horizontal_accel_bound(accel: np.ndarray, block: int = 20, g: float = 9.80665) -> float:
+    """Largest horizontal acceleration [m/s^2] the window's specific force allows.
+
+    Frame-free (needs no attitude): with little vertical acceleration the specific force's
+    magnitude is ``sqrt(g^2 + a_h^2)``; blocks of ``block`` samples are averaged first so
+    the sensor noise does not bias the square root. 0 for an empty window.
+    """
+    a = np.asarray(accel, float).reshape(-1, 3)
+    if a.shape[0] == 0:
+        return 0.0
+    mag = np.linalg.norm(a, axis=1)
+    n = max(mag.size // block, 1)
+    means = np.array([m.mean() for m in np.array_split(mag, n)])
+    return float(np.sqrt(np.max(np.maximum(means ** 2 - g ** 2, 0.0))))
 
 
 def pose_from_euler(roll: float, pitch: float, yaw: float, p: np.ndarray) -> np.ndarray:
@@ -111,7 +178,7 @@ def _choose_window(fixes: list[PositionFix], cfg: InitConfig):
     return None
 
 
-def _determines_pose(m: LandmarkPoseFix, cfg: InitConfig) -> bool:
+def determines_pose(m: LandmarkPoseFix, cfg: InitConfig) -> bool:
     """True when the pose measurement's covariance pins every axis (see ``pose_init_max_*``)."""
     rot = np.linalg.eigvalsh(m.cov[:3, :3])      # LandmarkPoseFix keeps cov symmetric and finite
     pos = np.linalg.eigvalsh(m.cov[3:, 3:])
@@ -129,8 +196,12 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
         cfg: options.
     """
     roll, pitch = roll_pitch_from_accel(accel.mean(axis=0)) if len(accel) else (0.0, 0.0)
+    a_h = horizontal_accel_bound(accel)
+    # an accelerating window: the mean specific force is tilted by atan(a/g) from gravity
+    # (roll / pitch off by as much) and a line fit's velocity is off by up to a * span / 2
+    sigma_tilt = 0.05 + float(np.arctan2(a_h, 9.81))
     sig_b = dict(sigma_accel_bias=cfg.sigma_accel_bias, sigma_gyro_bias=cfg.sigma_gyro_bias)
-    usable = [m for m in poses if _determines_pose(m, cfg)]
+    usable = [m for m in poses if determines_pose(m, cfg)]
     if usable:
         m = usable[-1]
         sd = np.sqrt(np.diag(m.cov))
@@ -150,6 +221,8 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
         t, p0, v0, sigma_p, sigma_v = np.array([f.t for f in win]), P.mean(axis=0), np.zeros(3), sig, 5.0
     else:
         t, p0, v0, sigma_p, sigma_v, sig = fit
+    if fit is not None and len(t) >= 2:
+        sigma_v = float(np.hypot(sigma_v, 0.5 * a_h * float(t[-1] - t[0])))
     speed = float(np.hypot(v0[0], v0[1]))
     if fit is not None and speed >= cfg.min_speed:
         yaw = float(np.arctan2(v0[1], v0[0]))
@@ -166,5 +239,5 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
         p0 = p0 + v0 * (t_start - t_last)
         sigma_p, sigma_v, sigma_yaw = max(sig, sigma_p), max(3.0, sigma_v), max(0.5, sigma_yaw)
     T = pose_from_euler(roll, pitch, yaw, p0)
-    return t_start, StatePrior(world_T_body=T, v_world=v0, sigma_rot=(0.05, 0.05, sigma_yaw),
+    return t_start, StatePrior(world_T_body=T, v_world=v0, sigma_rot=(sigma_tilt, sigma_tilt, sigma_yaw),
                               sigma_pos=(sigma_p,) * 3, sigma_vel=float(sigma_v), **sig_b)

@@ -23,6 +23,8 @@ Three pieces:
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -191,6 +193,8 @@ class MonitorContext:
         v_world: predicted world velocity [m/s].
         sigma_p: (3,) predicted position standard deviations [m] (world axes).
         block_values: the current estimate of each nuisance block, by letter.
+        seconds_unaided: time since the newest absolute position measurement (fix or
+            landmark pose) the estimator has used, at ``t`` [s] (inf: none yet).
     """
 
     t: float
@@ -198,6 +202,7 @@ class MonitorContext:
     v_world: np.ndarray
     sigma_p: np.ndarray
     block_values: dict = field(default_factory=dict)
+    seconds_unaided: float = math.inf
 
 
 class MeasurementMonitor(Protocol):
@@ -206,7 +211,12 @@ class MeasurementMonitor(Protocol):
     The driver makes one instance per run and class, and passes it every measurement of
     that class in arrival order with the estimator's prediction; it returns the
     measurement to use (possibly corrected) or None to skip it, plus a fault event when
-    it detected one now (e.g. the barometer's step monitor).
+    it detected one now (e.g. the barometer's step monitor). The prediction is None
+    while the back-end holds no state yet (right at the start); a monitor is then
+    called only if it sets ``accepts_no_context = True`` (else the measurement passes
+    unchecked). Optional: ``prime(samples, t0)`` receives the measurements of its class
+    that arrived before the estimator started (first state at ``t0``) and returns the
+    fault events it found among them.
     """
 
     def check(self, m: Any, ctx: MonitorContext) -> tuple[Any | None, Any | None]:
