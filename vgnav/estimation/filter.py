@@ -48,6 +48,10 @@ class FilterConfig:
     keep_marginal_covariances: bool = True
 
 
+MAX_INFLATION = 1e4
+"""Largest variance factor of a reset (sigma x 100)."""
+
+
 class MarginalizingFilter:
     """Square-root-information EKF over arbitrary GTSAM keys.
 
@@ -190,13 +194,38 @@ class MarginalizingFilter:
         return position_covariance_world(self.values.atPose3(X(i)), self.covariance([X(i)]))
 
     def inflate(self, factor: float) -> None:
-        """Multiply the covariance of every state in the window by ``factor`` (>= 1).
+        """Widen the position and velocity of every state in the window by ``factor`` in
+        variance (>= 1, capped at ``MAX_INFLATION``): a reset of position and velocity.
 
-        Used for a reset: the filter's belief is widened so that the next measurement
-        dominates (square-root information ``R`` becomes ``R / sqrt(factor)``).
+        Attitude, biases and nuisance blocks keep their covariance: widening them with a
+        fix's NIS (1e5 after a divergence) let the next update, one linearisation, throw
+        the attitude and biases away (a singular update followed). In covariance form
+        ``P' = P + (factor - 1) diag(P)`` on the position / velocity dimensions (adding a
+        positive semi-definite term keeps it positive definite), then ``R' = chol(P'^-1)``.
         """
-        if factor > 1.0 and self.R.size:
-            self.R = self.R / np.sqrt(float(factor))
+        if not (factor > 1.0 and self.R.size):
+            return
+        f = min(float(factor), MAX_INFLATION)
+        n = self.R.shape[0]
+        Rinv = solve_triangular(self.R, np.eye(n), check_finite=False)
+        P = Rinv @ Rinv.T
+        idx, o = [], 0
+        for k in self.keys:
+            d = self._dims[k]
+            c = chr(gtsam.Symbol(k).chr()) if self._vgnav_keys else ""
+            if c == "x":
+                idx += range(o + 3, o + 6)   # Pose3 tangent [rotation, translation]
+            elif c == "v":
+                idx += range(o, o + d)
+            o += d
+        if not idx:
+            self.R = self.R / np.sqrt(f)
+            return
+        idx = np.asarray(idx, int)
+        P[idx, idx] += (f - 1.0) * np.diag(P)[idx]
+        info = np.linalg.inv(0.5 * (P + P.T))
+        L = np.linalg.cholesky(0.5 * (info + info.T))
+        self.R = L.T.copy()  # upper triangular, R^T R = P'^-1
 
     def nav_uncertainty(self, i: int) -> tuple[np.ndarray | None, float | None]:
         """(world position covariance, yaw sigma [rad]) of state i (yaw only while in the window)."""

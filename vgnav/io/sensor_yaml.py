@@ -341,7 +341,7 @@ def transform(doc: YamlDoc, key: str = "T_BS", *,
                  dtype=np.float64).reshape(4, 4)
     check_rigid(doc, key, m)
     if max_translation is not None:
-        t = float(np.linalg.norm(m[:3, 3]))
+        t = math.hypot(*(float(x) for x in m[:3, 3]))  # no overflow for absurd values (1e300)
         if not t <= max_translation:
             raise doc.error(key, f"translation |t| = {t:.6g} m is above the physical bound "
                                  f"{max_translation:g} m (a sensor sits on the vehicle; "

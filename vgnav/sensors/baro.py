@@ -77,6 +77,25 @@ class BaroAltitude:
     arrival: float | None = None
 
     blocks: ClassVar[tuple[StateBlock, ...]] = (BARO_BIAS,)
+
+    @staticmethod
+    def block_start_value(block: StateBlock, samples: list, prior, t0: float) -> tuple[float, ...] | None:
+        """Start value of the barometer bias: the median of ``altitude - start height``
+        over the samples of the last second before the start (``prior``'s position up
+        axis, from the fixes). A barometer referenced elsewhere (QNH, a 60 m offset) then
+        starts consistent instead of fighting a 3 m prior; None without samples."""
+        z0 = float(np.asarray(prior.world_T_body, float)[2, 3])
+        win = sorted((m for m in samples if isinstance(m, BaroAltitude) and t0 - 1.0 <= m.t <= t0),
+                     key=lambda m: m.t)
+        if block is not BARO_BIAS or not win:
+            return None
+        alts = np.array([m.altitude for m in win])
+        # the level at t0: after the last jump of the raw series inside the window (the
+        # monitor's raw-jump test takes the level at t0 as its reference too)
+        jumps = np.flatnonzero(np.abs(np.diff(alts)) > BaroStepMonitor.JUMP_MIN_M)
+        if jumps.size:
+            alts = alts[jumps[-1] + 1:]
+        return (float(np.median(alts)) - z0,)
     attach: ClassVar[Attach] = Attach.NEAREST_KEYFRAME
     monitor: ClassVar[type] = None  # set below: BaroStepMonitor
 
@@ -96,34 +115,158 @@ class BaroStepMonitor:
     Per run: each altitude is compared with the estimator's predicted altitude (causal);
     a :class:`~vgnav.estimation.faults.BaroStepDetector` tracks the baro-minus-prediction
     offset (the bias) and declares a step when the innovation exceeds
-    ``max(5 sigma, 3 m)`` for 1 s. Samples that exceed are *withheld* from the estimator
-    meanwhile (so it cannot follow the step), and once a step is declared every later
-    sample is corrected by the accumulated step size; the step is a ``fault_baro`` event.
-    A step the detector cannot separate from noise (below ~3 m or 5 sigma) is left to the
-    bias state's random walk. See docs/faults.md.
+    ``max(5 sigma, 3 m)`` for 1 s (sigma: the measured innovation spread once known, see
+    :meth:`_reference_sigma`). Samples that exceed are *withheld* from the estimator
+    meanwhile (so it cannot follow the step); the step is a ``fault_baro`` event. A jump
+    of the raw series between two samples (:meth:`_raw_jump`) is removed from every
+    later sample; a step seen only in the innovations is flagged, not subtracted (the
+    bias state's random walk absorbs it), and so is a step below ~3 m or 5 sigma.
+    See docs/faults.md.
     """
 
+    #: accepted innovations kept for the spread (about 5 s at 20 Hz), and the least needed
+    SPREAD_WINDOW = 100
+    SPREAD_MIN = 20
+    #: the spread is used only while the vertical position sigma is below this [m] (aided)
+    SPREAD_MAX_COV_SIGMA = 5.0
+    #: ... and only while a fix or landmark pose was used in the last this many seconds
+    SPREAD_MAX_UNAIDED_S = 3.0
+    #: samples withheld without a declared step for longer than this [s] are accepted
+    #: again (and the spread forgotten): the prediction, not the barometer, has moved
+    MAX_WITHHOLD_S = 3.0
+    #: consecutive samples at most this far apart are checked for a raw jump [s] (the
+    #: first after the start may follow the last before it by one fix delay)
+    JUMP_MAX_DT_S = 1.0
+    #: smallest raw jump [m] (with ``5 sqrt(2) sigma``; the detector's ``min_step_m``)
+    JUMP_MIN_M = 3.0
+
     def __init__(self) -> None:
+        from collections import deque
+
         from vgnav.estimation.faults import BaroStepDetector  # numpy-only; imported at run time
 
         self.detector = BaroStepDetector()
         self.withheld = 0
+        self._accepted: deque = deque(maxlen=self.SPREAD_WINDOW)
+        self._withheld_since: float | None = None
+        self._spread: float | None = None   # cached robust spread of the accepted innovations [m]
+        self._since_spread = 0
+        self._prev: tuple[float, float] | None = None  # (t, raw altitude) of the previous sample
+        self._jump_m = 0.0                              # sum of the raw jumps found so far [m]
+        self._rates: deque = deque(maxlen=5)            # climb rates of the last normal intervals [m/s]
+
+    def _reference_sigma(self, ctx) -> float:
+        """Sigma [m] of the predicted altitude as the baro sees it.
+
+        The position's vertical sigma alone overstates it: the barometer pins altitude
+        *plus bias* far tighter (2 m of position sigma let a 10 m step through a 5-sigma
+        test and tilt the filter). Once enough samples were accepted, the robust spread of
+        their innovations (1.4826 MAD, the measured innovation sigma) is used instead
+        (no smaller than 0.5 m, and never larger than the covariance's value) -- only while
+        fixes aid the estimate (``ctx.seconds_unaided``): only they can tell a baro step from
+        a drifting prediction.
+        """
+        cov_sigma = float(max(ctx.sigma_p[2], 0.5))
+        if (len(self._accepted) < self.SPREAD_MIN or cov_sigma > self.SPREAD_MAX_COV_SIGMA
+                or not ctx.seconds_unaided <= self.SPREAD_MAX_UNAIDED_S):
+            # not enough history, or no recent fix: the barometer is then the only vertical
+            # reference and a jump of the *prediction* (a relinearisation in dead reckoning)
+            # must not lock it out; the covariance decides
+            return cov_sigma
+        if self._spread is None or self._since_spread >= 10:  # refreshed every 10 accepted samples
+            e = np.asarray(self._accepted, float)
+            self._spread = 1.4826 * float(np.median(np.abs(e - np.median(e))))
+            self._since_spread = 0
+        return float(min(cov_sigma, max(self._spread, 0.5)))
+
+    def prime(self, samples: list, t0: float) -> list:
+        """The samples that arrived before the estimator started, its first state at ``t0``
+        [s]: they run through the raw-jump test in capture order, so a step between ``t0``
+        and the start (one fix delay, or a whole initialisation window for the
+        smoothers) is removed from the later samples; jumps before ``t0`` are not (the
+        level at ``t0`` is the reference). Returns the fault events of those jumps."""
+        events = []
+        for m in sorted((m for m in samples if isinstance(m, BaroAltitude)), key=lambda m: m.t):
+            ev = self._raw_jump(m, None)
+            if m.t <= t0:
+                self._jump_m = 0.0
+            elif ev is not None:
+                events.append(ev)
+        return events
+
+    def _raw_jump(self, m: "BaroAltitude", ctx):
+        """A discontinuity of the raw series itself: a FaultEvent, or None.
+
+        Consecutive samples (<= ``JUMP_MAX_DT_S`` apart) may differ by the series' own
+        recent climb rate times their interval plus noise; a change beyond
+        ``max(min_step_m, 5 sqrt(2) sigma)`` is a step of the sensor. Needs no baseline, so
+        it also isolates a step in the first second after start-up, before the
+        innovation detector has one; the jump is removed from every later sample.
+        """
+        from vgnav.estimation.health import FaultEvent
+
+        prev, self._prev = self._prev, (float(m.t), float(m.altitude))
+        if prev is None or not (0.0 < m.t - prev[0] <= self.JUMP_MAX_DT_S):
+            self._rates.clear()
+            return None
+        dt = float(m.t) - prev[0]
+        # the series' own recent climb rate (median of the last intervals): independent of
+        # the estimate, so a diverging prediction cannot make every sample look like a jump
+        rate = float(np.median(self._rates)) if self._rates else 0.0
+        jump = float(m.altitude) - prev[1] - rate * dt
+        cfg = self.detector.cfg
+        if abs(jump) <= max(self.JUMP_MIN_M, 5.0 * math.sqrt(2.0) * max(float(m.sigma), cfg.baro_sigma)):
+            self._rates.append((float(m.altitude) - prev[1]) / dt)
+            return None
+        self._jump_m += jump
+        return FaultEvent("baro", prev[0], float(m.t), 1,
+                          f"barometer step {jump:+.1f} m between two samples {dt:.3g} s apart (raw jump); "
+                          f"later samples corrected by {-self._jump_m:+.1f} m")
+
+    accepts_no_context = True  # the raw-jump test needs no prediction
 
     def check(self, m: "BaroAltitude", ctx) -> tuple["BaroAltitude | None", object]:
         d = self.detector
-        sigma_ref = float(max(ctx.sigma_p[2], 0.5))
-        step = d.update(m.t, m.altitude, float(ctx.p_world[2]), sigma_ref)
-        corrected = m.altitude - d.correction_m
+        jump_event = self._raw_jump(m, ctx)
+        raw = m.altitude - self._jump_m
+        if ctx is None:  # no state in the back-end yet: only the raw-jump correction
+            out = m if raw == m.altitude else BaroAltitude(t=m.t, altitude=raw, sigma=m.sigma, arrival=m.arrival)
+            return out, jump_event
+        sigma_ref = self._reference_sigma(ctx)
+        step = d.update(m.t, raw, float(ctx.p_world[2]), sigma_ref)
+        if step is None and jump_event is not None:
+            step_fault = jump_event
+        else:
+            step_fault = step.fault if step is not None else None
+        # Only raw jumps are corrected: a step the innovation detector declares without a
+        # raw jump is flagged, not subtracted -- subtracting it let the detector chase a
+        # drifting prediction in ~3 m "steps" and turned the barometer into an echo of the
+        # estimate (a -10 m offset before start-up: filter 338 m). The bias state absorbs it.
+        corrected = raw
         if d.baseline is not None and step is None:
             cfg = d.cfg
-            e = m.altitude - float(ctx.p_world[2]) - d.baseline   # innovation against the tracked bias
+            e = raw - float(ctx.p_world[2]) - d.baseline   # innovation against the tracked bias
             thr = max(cfg.n_sigma * math.hypot(cfg.baro_sigma, sigma_ref), cfg.min_step_m)
             if abs(e) > thr:
-                self.withheld += 1
-                return None, None
-        out = m if d.correction_m == 0.0 else BaroAltitude(t=m.t, altitude=corrected, sigma=m.sigma,
+                if self._withheld_since is None:
+                    self._withheld_since = float(m.t)
+                if m.t - self._withheld_since <= self.MAX_WITHHOLD_S:
+                    self.withheld += 1
+                    return None, step_fault
+                self._accepted.clear()  # give up withholding: the covariance decides again
+                self._spread = None
+            else:
+                self._withheld_since = None
+                self._accepted.append(e)
+                self._since_spread += 1
+        if step is not None:
+            self._withheld_since = None
+        if corrected != m.altitude and impossible_mask(np.array([corrected]))[0]:
+            self.withheld += 1  # a step "correction" beyond physics: the detector was misled
+            return None, step_fault
+        out = m if corrected == m.altitude else BaroAltitude(t=m.t, altitude=corrected, sigma=m.sigma,
                                                              arrival=m.arrival)
-        return out, (step.fault if step is not None else None)
+        return out, step_fault
 
 
 BaroAltitude.monitor = BaroStepMonitor

@@ -95,12 +95,16 @@ def _change_point(t: np.ndarray, e: np.ndarray, w: np.ndarray, *, free_before: b
     cwe2 = np.r_[0.0, np.cumsum(w * e * e)]
     js = np.arange(max(j_lo, 1 if free_before else 0), j_hi + 1)
     wa, sa, qa = cw[n] - cw[js], cwe[n] - cwe[js], cwe2[n] - cwe2[js]
-    cost = qa - sa ** 2 / wa
-    if free_before:
-        wb, sb, qb = cw[js], cwe[js], cwe2[js]
-        cost = cost + qb - sb ** 2 / wb
-    else:
-        cost = cost + cwe2[js]
+    # a side without weight (its samples' sigma infinite) cannot carry a level: no candidate
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cost = np.where(wa > 0, qa - sa ** 2 / wa, np.inf)
+        if free_before:
+            wb, sb, qb = cw[js], cwe[js], cwe2[js]
+            cost = cost + np.where(wb > 0, qb - sb ** 2 / wb, np.inf)
+        else:
+            cost = cost + cwe2[js]
+    if not np.any(np.isfinite(cost)):
+        return int(js[0]) if js.size else 0, 0.0, 0.0  # no weighted change point: no step
     k = int(np.argmin(cost))
     j = int(js[k])
     after = float(sa[k] / wa[k])
