@@ -23,7 +23,7 @@ from vgnav.estimation import factors as F
 from vgnav.estimation.backends import IncrementalBackend, read_state
 from vgnav.estimation.batch import BatchReport, solve_run_graph
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
-from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
+from vgnav.estimation.filter import MarginalizingFilter
 from vgnav.estimation.frontend import FrameFrontend, NavPrediction
 from vgnav.estimation.fix_clock import check_fix_clock
 from vgnav.estimation.faults import ResetMonitor, drop_duplicate_fixes, split_fixes_outside
@@ -132,7 +132,7 @@ class _Run:
         if mode is EstimatorMode.FILTER:
             lag = cfg.filter_lag
             tl = replace(tl, split=False, horizon=min(tl.horizon, max(lag - 0.05, 0.0)), blocks=blocks)
-            self.backend = MarginalizingFilter(FilterConfig(lag=lag, keep_marginal_covariances=cfg.final_covariance),
+            self.backend = MarginalizingFilter(replace(cfg.filter, lag=lag, keep_marginal_covariances=cfg.final_covariance),
                                                blocks=blocks)
         else:
             lag = None if mode is EstimatorMode.ISAM2 else cfg.fixed_lag
