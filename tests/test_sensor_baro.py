@@ -51,9 +51,15 @@ def test_a_few_impossible_altitudes_are_dropped_and_counted(flight_dir, tmp_path
     fl = read_flight(d)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        n = sum(isinstance(m, BaroAltitude) for m in flight_stream(fl).measurements)
+        stream = flight_stream(fl)
+    n = sum(isinstance(m, BaroAltitude) for m in stream.measurements)
     assert n == fl.sensor("baro").stamps_ns.size - 1
     assert any("1 impossible altitude" in str(x.message) for x in w)
+    # ... and flagged: one event spanning the dropped sample's neighbours (A10d)
+    ev = [e for e in stream.faults if e.kind == "baro_impossible"]
+    tb = (fl.sensor("baro").stamps_ns - fl.t0_ns) * 1e-9
+    assert len(ev) == 1 and ev[0].count == 1
+    assert ev[0].t_start == pytest.approx(tb[9]) and ev[0].t_end == pytest.approx(tb[11])
 
 
 def test_mostly_impossible_altitudes_are_an_error_at_the_first(flight_dir, tmp_path) -> None:

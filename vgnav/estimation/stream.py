@@ -88,7 +88,10 @@ def flight_stream(flight: Flight, opts: StreamOptions = StreamOptions()) -> Meas
     for plug in PLUGINS:
         data = flight.sensor(plug.name)
         if data is not None:
-            meas += plug.measurements(data, StreamContext(t0_ns=t0, options=opts.sensors.get(plug.name)))
+            sctx = StreamContext(t0_ns=t0, options=opts.sensors.get(plug.name))
+            meas += plug.measurements(data, sctx)
+            if plug.faults is not None:
+                faults += plug.faults(data, sctx)
     if opts.clean_imu:
         end = imu_end_fault(imu_t, np.array([m.t for m in meas if hasattr(m, "t")], float), threshold)
         if end is not None:

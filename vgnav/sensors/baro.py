@@ -379,6 +379,29 @@ def measurements(baro: BaroData, ctx: StreamContext) -> list[BaroAltitude]:
             for k in range(tb.size) if not bad[k]]
 
 
+def faults(baro: BaroData, ctx: StreamContext) -> list:
+    """One ``baro_impossible`` event per run of impossible samples (dropped by
+    :func:`measurements`), so the states there are flagged (faults case A10d)."""
+    from vgnav.estimation.health import FaultEvent
+
+    bad = impossible_mask(baro.altitude)
+    if not bad.any():
+        return []
+    tb = ns_to_s(baro.stamps_ns, ctx.t0_ns)
+    out, k = [], 0
+    idx = np.flatnonzero(bad)
+    while k < idx.size:
+        j = k
+        while j + 1 < idx.size and idx[j + 1] == idx[j] + 1:
+            j += 1
+        lo, hi = idx[k], idx[j]
+        out.append(FaultEvent("baro_impossible", float(tb[max(lo - 1, 0)]), float(tb[min(hi + 1, tb.size - 1)]),
+                              int(hi - lo + 1), f"baro0: altitude {float(baro.altitude[lo])!r} m outside "
+                              f"[{ALTITUDE_RANGE[0]:g}, {ALTITUDE_RANGE[1]:g}] m or not finite; dropped"))
+        k = j + 1
+    return out
+
+
 # ------------------------------------------------------------------ simulator model
 
 #: Sigma [m] written for the exact baro of a ``--noise-free`` flight.
@@ -461,4 +484,4 @@ def simulate(ctx: Any, rng: np.random.Generator) -> BaroData:
 
 PLUGIN = SensorPlugin(name=NAME, folder=FOLDER, read=read, write=write, summary=summary,
                       measurements=measurements, options_type=BaroOptions, simulate=simulate,
-                      sim_sensor_id=SIM_SENSOR_ID, blocks=(BARO_BIAS,))
+                      sim_sensor_id=SIM_SENSOR_ID, blocks=(BARO_BIAS,), faults=faults)

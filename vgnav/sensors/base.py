@@ -278,6 +278,8 @@ class SensorPlugin:
         sim_sensor_id: the simulator's random-stream id of this sensor (unique, never reused).
         simulate_by_default: whether ``vgnav simulate`` includes it without being asked.
         blocks: nuisance-state blocks its measurements declare (documentation / config).
+        faults: ``faults(data, StreamContext) -> list[FaultEvent]`` of the data itself
+            (e.g. impossible samples the conversion drops), or None.
     """
 
     name: str
@@ -291,3 +293,4 @@ class SensorPlugin:
     sim_sensor_id: int | None = None
     simulate_by_default: bool = True
     blocks: tuple[StateBlock, ...] = ()
+    faults: Callable[[Any, StreamContext], list] | None = None
