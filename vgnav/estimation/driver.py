@@ -682,12 +682,17 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
     innov = tuple(run.innovations)
     cov_ok_final = None if final.cov_p is None else np.array([covariance_ok(c) for c in final.cov_p])
     faults = tuple(stream.faults) + tuple(run.faults) + (run.monitor.events() if run.monitor else ())
-    _, clock = check_fix_clock([m for m in stream.measurements if isinstance(m, PositionFix)], stream.imu_t,
-                               stream.imu_accel, final.t, final.q_wxyz, bias[:, :3])
+    resets = tuple(getattr(run.backend, "reset_times", ())) + tuple(run.reset_times)
+    # The clock check integrates the IMU with the run's attitude: after a reset or gated-out
+    # fixes that attitude is suspect, and the check then "found" +/-2 s on clean flights
+    # (figure-8, side-flight); it runs only on a run that stayed locked to its fixes.
+    clock = None
+    if not resets and not any(e.kind == "fix_rejected" for e in faults):
+        _, clock = check_fix_clock([m for m in stream.measurements if isinstance(m, PositionFix)], stream.imu_t,
+                                   stream.imu_accel, final.t, final.q_wxyz, bias[:, :3])
     if clock is not None:  # fault case B8: flagged, not re-stamped (docs/faults.md)
         warnings.warn(f"{clock.detail}: the fixes' stamps disagree with the IMU clock (fault_time_offset)")
         faults += (clock,)
-    resets = tuple(getattr(run.backend, "reset_times", ())) + tuple(run.reset_times)
     # final: the GSF's pre-start states carry ``init``, the graph's (smoothed) ones do not
     yaw_final = None if not pre else np.r_[np.full(len(pre), np.inf), np.zeros(len(final.t) - len(pre))]
     health_final = health_track(final.t, np.array(run.aid_times), causal=False, cov_ok=cov_ok_final,

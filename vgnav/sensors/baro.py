@@ -124,6 +124,8 @@ class BaroStepMonitor:
     See docs/faults.md.
     """
 
+    #: smallest step the innovation detector declares [m]
+    DETECTOR_MIN_STEP_M = 5.0
     #: accepted innovations kept for the spread (about 5 s at 20 Hz), and the least needed
     SPREAD_WINDOW = 100
     SPREAD_MIN = 20
@@ -143,9 +145,13 @@ class BaroStepMonitor:
     def __init__(self) -> None:
         from collections import deque
 
-        from vgnav.estimation.faults import BaroStepDetector  # numpy-only; imported at run time
+        from vgnav.estimation.faults import BaroStepConfig, BaroStepDetector  # numpy-only; at run time
 
-        self.detector = BaroStepDetector()
+        # 5 m, not the detector's 3 m: on clean aggressive turns (2-3 g) the prediction's
+        # altitude drifts 4-5 m from the barometer for seconds, which a 3 m floor declared
+        # a step (7-12 % of the states flagged fault_baro on clean flights). A raw jump of
+        # the series is still found from 3 m (JUMP_MIN_M).
+        self.detector = BaroStepDetector(BaroStepConfig(min_step_m=self.DETECTOR_MIN_STEP_M))
         self.withheld = 0
         self._accepted: deque = deque(maxlen=self.SPREAD_WINDOW)
         self._withheld_since: float | None = None
@@ -154,6 +160,7 @@ class BaroStepMonitor:
         self._prev: tuple[float, float] | None = None  # (t, raw altitude) of the previous sample
         self._jump_m = 0.0                              # sum of the raw jumps found so far [m]
         self._rates: deque = deque(maxlen=5)            # climb rates of the last normal intervals [m/s]
+        self._last_jump_t = -math.inf                   # capture time of the newest raw jump [s]
 
     def _reference_sigma(self, ctx) -> float:
         """Sigma [m] of the predicted altitude as the baro sees it.
@@ -234,8 +241,15 @@ class BaroStepMonitor:
             return out, jump_event
         sigma_ref = self._reference_sigma(ctx)
         step = d.update(m.t, raw, float(ctx.p_world[2]), sigma_ref)
+        if jump_event is not None:
+            self._last_jump_t = float(m.t)
         if step is None and jump_event is not None:
             step_fault = jump_event
+        elif step is not None and not (step.t_step_estimate - 2.0 <= self._last_jump_t <= m.t):
+            # the innovations moved but the series did not jump: the *estimate's* altitude
+            # drifted (measured: 4.9 m for 9 s in clean 2-3 g turns while the barometer stayed
+            # within 0.5 m of the truth) -- not a barometer fault, so not flagged
+            step_fault = None
         else:
             step_fault = step.fault if step is not None else None
         # Only raw jumps are corrected: a step the innovation detector declares without a
