@@ -283,25 +283,24 @@ class _Run:
         """Show each per-run monitor that has a ``prime(samples, t0)`` the measurements of
         its class that arrived before the start (first state at ``t0``; e.g. the barometer
         finds a jump among them); the fault events it returns are recorded."""
-        by_cls: dict[type, list] = {}
-        for m in seen:
-            by_cls.setdefault(type(m), []).append(m)
-        for cls, ms in by_cls.items():
+        for cls, ms in _by_class(seen).items():
             mon_cls = getattr(cls, "monitor", None)
             if mon_cls is None or not hasattr(mon_cls, "prime"):
                 continue
-            mon = self.monitors.get(mon_cls)
-            if mon is None:
-                mon = self.monitors[mon_cls] = mon_cls()
-            for ev in mon.prime(ms, t0) or ():
+            for ev in self._monitor_of(mon_cls).prime(ms, t0) or ():
                 self.faults.append(ev)
                 warnings.warn(ev.detail)
 
-    def _monitor(self, m, mon_cls):
-        """Run ``m`` through its class's per-run fault monitor (None: withheld)."""
+    def _monitor_of(self, mon_cls):
+        """This run's instance of a measurement class's fault monitor (made on first use)."""
         mon = self.monitors.get(mon_cls)
         if mon is None:
             mon = self.monitors[mon_cls] = mon_cls()
+        return mon
+
+    def _monitor(self, m, mon_cls):
+        """Run ``m`` through its class's per-run fault monitor (None: withheld)."""
+        mon = self._monitor_of(mon_cls)
         ctx = self._monitor_context(m.t)
         if ctx is None and not getattr(mon, "accepts_no_context", False):
             return m
@@ -500,14 +499,20 @@ def screen_stream(stream: MeasurementStream) -> MeasurementStream:
                    faults=tuple(stream.faults) + tuple(events))
 
 
+def _by_class(measurements: list) -> dict[type, list]:
+    """The measurements grouped by their class, each group in the given order."""
+    out: dict[type, list] = {}
+    for m in measurements:
+        out.setdefault(type(m), []).append(m)
+    return out
+
+
 def _with_block_means(prior, blocks, seen: list, t0: float):
     """The start prior with each block's start value from the measurements seen before
     the start (a measurement class's ``block_start_value(block, samples, prior, t0)``;
     None keeps the block's prior mean). Causal: only what arrived before the start."""
     means = dict(prior.block_means)
-    by_cls: dict[type, list] = {}
-    for m in seen:
-        by_cls.setdefault(type(m), []).append(m)
+    by_cls = _by_class(seen)
     for blk in blocks:
         for cls, ms in by_cls.items():
             fn = getattr(cls, "block_start_value", None)

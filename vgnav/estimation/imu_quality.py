@@ -169,7 +169,7 @@ def find_gaps(t: np.ndarray, threshold: float) -> tuple[tuple[float, float], ...
     return tuple((float(t[i]), float(t[i + 1])) for i in k)
 
 
-def _runs(mask: np.ndarray, join: int = 1) -> list[tuple[int, int]]:
+def index_runs(mask: np.ndarray, join: int = 1) -> list[tuple[int, int]]:
     """[(first, last), ...] index runs of True in ``mask``; runs closer than ``join`` merge."""
     idx = np.flatnonzero(mask)
     if idx.size == 0:
@@ -239,7 +239,7 @@ def clean_imu(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, rate_hz: float
 
     # 2. impossible rows
     bad = impossible_imu_rows(g, a)
-    for i0, i1 in _runs(bad):
+    for i0, i1 in index_runs(bad):
         row = np.r_[g[i0], a[i0]]
         with np.errstate(invalid="ignore"):
             c = int(np.nanargmax(np.where(np.isfinite(row), np.abs(row), np.inf)))
@@ -255,7 +255,7 @@ def clean_imu(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, rate_hz: float
     floor = np.array([cfg.spike_floor_gyro] * 3 + [cfg.spike_floor_accel] * 3)
     spike, med = _hampel(x, cfg.spike_half_window, cfg.spike_mad_factor, floor)
     spike_rows = spike.any(axis=1)
-    for r0, r1 in _runs(spike_rows, join=cfg.spike_half_window):
+    for r0, r1 in index_runs(spike_rows, join=cfg.spike_half_window):
         sub = spike[r0:r1 + 1]
         rows = int(sub.any(axis=1).sum())
         axes = ", ".join(f"{_AXES[j]}: {int(sub[:, j].sum())} sample(s)" for j in range(6) if sub[:, j].any())
@@ -274,7 +274,7 @@ def clean_imu(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, rate_hz: float
         extreme = np.max(np.abs(x), axis=0)
         for j in range(6):
             same = np.r_[False, x[1:, j] == x[:-1, j]]  # same[k]: x[k] == x[k-1]
-            for r0, r1 in _runs(same):
+            for r0, r1 in index_runs(same):
                 first = r0 - 1  # the run starts one sample before the first repeat
                 v = float(x[first, j])
                 if r1 - first + 1 < cfg.clip_min_run:
@@ -283,7 +283,7 @@ def clean_imu(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, rate_hz: float
                 if at_extreme or abs(v) > plausible[j]:
                     clipped[first:r1 + 1] = True
                     clip_desc.append((first, r1, j, v))
-    for r0, r1 in _runs(clipped):
+    for r0, r1 in index_runs(clipped):
         parts = sorted({(j, v) for f, l, j, v in clip_desc if f <= r1 and l >= r0})
         what = ", ".join(f"{_AXES[j]} held at {_fmt(v)} {_UNITS[j]}" for j, v in parts)
         # the event spans the bridged hole: the last kept sample before it to the first after

@@ -194,14 +194,14 @@ class BaroStepMonitor:
         level at ``t0`` is the reference). Returns the fault events of those jumps."""
         events = []
         for m in sorted((m for m in samples if isinstance(m, BaroAltitude)), key=lambda m: m.t):
-            ev = self._raw_jump(m, None)
+            ev = self._raw_jump(m)
             if m.t <= t0:
                 self._jump_m = 0.0
             elif ev is not None:
                 events.append(ev)
         return events
 
-    def _raw_jump(self, m: "BaroAltitude", ctx):
+    def _raw_jump(self, m: "BaroAltitude"):
         """A discontinuity of the raw series itself: a FaultEvent, or None.
 
         Consecutive samples (<= ``JUMP_MAX_DT_S`` apart) may differ by the series' own
@@ -234,7 +234,7 @@ class BaroStepMonitor:
 
     def check(self, m: "BaroAltitude", ctx) -> tuple["BaroAltitude | None", object]:
         d = self.detector
-        jump_event = self._raw_jump(m, ctx)
+        jump_event = self._raw_jump(m)
         raw = m.altitude - self._jump_m
         if ctx is None:  # no state in the back-end yet: only the raw-jump correction
             out = m if raw == m.altitude else BaroAltitude(t=m.t, altitude=raw, sigma=m.sigma, arrival=m.arrival)
@@ -252,11 +252,10 @@ class BaroStepMonitor:
             step_fault = None
         else:
             step_fault = step.fault if step is not None else None
-        # Only raw jumps are corrected: a step the innovation detector declares without a
-        # raw jump is flagged, not subtracted -- subtracting it let the detector chase a
-        # drifting prediction in ~3 m "steps" and turned the barometer into an echo of the
-        # estimate (a -10 m offset before start-up: filter 338 m). The bias state absorbs it.
-        corrected = raw
+        # Only raw jumps are corrected (``raw``): a step the innovation detector declares is
+        # not subtracted -- subtracting it let the detector chase a drifting prediction in
+        # ~3 m "steps" and turned the barometer into an echo of the estimate (a -10 m offset
+        # before start-up: filter 338 m). The bias state absorbs it.
         if d.baseline is not None and step is None:
             cfg = d.cfg
             e = raw - float(ctx.p_world[2]) - d.baseline   # innovation against the tracked bias
@@ -275,11 +274,10 @@ class BaroStepMonitor:
                 self._since_spread += 1
         if step is not None:
             self._withheld_since = None
-        if corrected != m.altitude and impossible_mask(np.array([corrected]))[0]:
-            self.withheld += 1  # a step "correction" beyond physics: the detector was misled
+        if raw != m.altitude and impossible_mask(np.array([raw]))[0]:
+            self.withheld += 1  # a jump "correction" beyond physics: the series was misread
             return None, step_fault
-        out = m if corrected == m.altitude else BaroAltitude(t=m.t, altitude=corrected, sigma=m.sigma,
-                                                             arrival=m.arrival)
+        out = m if raw == m.altitude else BaroAltitude(t=m.t, altitude=raw, sigma=m.sigma, arrival=m.arrival)
         return out, step_fault
 
 
@@ -397,23 +395,13 @@ def faults(baro: BaroData, ctx: StreamContext) -> list:
     """One ``baro_impossible`` event per run of impossible samples (dropped by
     :func:`measurements`), so the states there are flagged (faults case A10d)."""
     from vgnav.estimation.health import FaultEvent
+    from vgnav.estimation.imu_quality import index_runs  # numpy-only
 
-    bad = impossible_mask(baro.altitude)
-    if not bad.any():
-        return []
     tb = ns_to_s(baro.stamps_ns, ctx.t0_ns)
-    out, k = [], 0
-    idx = np.flatnonzero(bad)
-    while k < idx.size:
-        j = k
-        while j + 1 < idx.size and idx[j + 1] == idx[j] + 1:
-            j += 1
-        lo, hi = idx[k], idx[j]
-        out.append(FaultEvent("baro_impossible", float(tb[max(lo - 1, 0)]), float(tb[min(hi + 1, tb.size - 1)]),
-                              int(hi - lo + 1), f"baro0: altitude {float(baro.altitude[lo])!r} m outside "
-                              f"[{ALTITUDE_RANGE[0]:g}, {ALTITUDE_RANGE[1]:g}] m or not finite; dropped"))
-        k = j + 1
-    return out
+    return [FaultEvent("baro_impossible", float(tb[max(lo - 1, 0)]), float(tb[min(hi + 1, tb.size - 1)]),
+                       int(hi - lo + 1), f"baro0: altitude {float(baro.altitude[lo])!r} m outside "
+                       f"[{ALTITUDE_RANGE[0]:g}, {ALTITUDE_RANGE[1]:g}] m or not finite; dropped")
+            for lo, hi in index_runs(impossible_mask(baro.altitude))]
 
 
 # ------------------------------------------------------------------ simulator model
