@@ -290,6 +290,7 @@ def metrics_dict(outcomes: dict[EstimatorMode, ModeOutcome], tracks: tuple[Track
             "updates": st.updates,
             "rejected_old_measurements": st.rejected_old,
             "rebuilds": st.rebuilds,
+            "filter_handover_s": st.filter_handover_s,
             "wall_time_s": st.wall_time,
             "update_ms_median": float(np.median(ut)) if ut.size else None,
             "update_ms_p95": float(np.percentile(ut, 95)) if ut.size else None,

@@ -374,6 +374,26 @@ class IncrementalBackend:
         pose = self.estimate(i).nav.pose()
         return position_covariance_world(pose, cov), yaw_sigma_world(pose, cov)
 
+    def pose_covariance(self, i: int) -> np.ndarray:
+        """Marginal covariance of the live state i's pose (6x6, GTSAM's body-frame tangent
+        [rotation, translation]). Raises KeyError for a state the solver does not hold."""
+        try:
+            return np.asarray(self._solver.marginalCovariance(X(i)))
+        except (RuntimeError, IndexError) as exc:
+            raise KeyError(f"state {i} is not live in the smoother") from exc
+
+    def window(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, dict[int, float]]:
+        """The solver's factors (fixed-lag: with the marginal factors of the states that left
+        its window), its current estimate, and the time of every key it holds [s]."""
+        graph = gtsam.NonlinearFactorGraph()
+        factors = self._isam.getFactorsUnsafe()
+        for j in range(factors.size()):
+            f = factors.at(j)
+            if f is not None:
+                graph.add(f)
+        values = self._solver.calculateEstimate()
+        return graph, values, {k: t for k, t in self._key_time.items() if values.exists(k)}
+
     def finalize(self, iterations: int = 3) -> None:
         """Extra relinearising iterations at the end (full iSAM2 only).
 

@@ -23,7 +23,7 @@ from vgnav.estimation import factors as F
 from vgnav.estimation.backends import IncrementalBackend, read_state
 from vgnav.estimation.batch import BatchReport, solve_run_graph
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
-from vgnav.estimation.filter import MarginalizingFilter
+from vgnav.estimation.filter_bootstrap import BootstrappedFilter
 from vgnav.estimation.frontend import FrameFrontend, NavPrediction
 from vgnav.estimation.fix_clock import check_fix_clock
 from vgnav.estimation.faults import ResetMonitor, drop_duplicate_fixes, split_fixes_outside
@@ -73,6 +73,7 @@ class RunStats:
     t_init: float | None = None          # time of the first state [s]
     t_online_start: float | None = None  # capture time of the newest measurement used to initialise [s]
     batch: BatchReport | None = None     # batch mode: how its Levenberg-Marquardt solve ended
+    filter_handover_s: float | None = None  # filter: when its start-up smoother handed over to the EKF [s]
 
 
 @dataclass(frozen=True)
@@ -132,8 +133,8 @@ class _Run:
         if mode is EstimatorMode.FILTER:
             lag = cfg.filter_lag
             tl = replace(tl, split=False, horizon=min(tl.horizon, max(lag - 0.05, 0.0)), blocks=blocks)
-            self.backend = MarginalizingFilter(replace(cfg.filter, lag=lag, keep_marginal_covariances=cfg.final_covariance),
-                                               blocks=blocks)
+            self.backend = BootstrappedFilter(replace(cfg.filter, lag=lag, keep_marginal_covariances=cfg.final_covariance),
+                                              cfg.smoother, blocks=blocks, dead_reckoning=self.dead_reckoning)
         else:
             lag = None if mode is EstimatorMode.ISAM2 else cfg.fixed_lag
             horizon = tl.horizon if lag is None else min(tl.horizon, lag - 0.5)
@@ -167,6 +168,16 @@ class _Run:
         self.monitors: dict = {}  # per measurement class: its sensor's fault monitor (MeasurementMonitor)
         self.monitor = (ResetMonitor(gate_quantile=cfg.fix_gate_quantile, reset_after_s=cfg.fix_reset_after)
                         if cfg.fix_gate else None)
+
+    def dead_reckoning(self) -> bool:
+        """True when no absolute measurement arrived for three of their usual intervals
+        (at least 2 s) before the newest state."""
+        tl = self.timeline
+        if not tl.times or not np.isfinite(self.last_aid):
+            return False
+        iv = np.diff(np.unique(self.aid_times[-20:]))
+        usual = float(np.median(iv)) if iv.size else 0.0
+        return tl.times[-1] - self.last_aid > max(2.0, 3.0 * usual)
 
     # -- plumbing -----------------------------------------------------------
     def apply(self, upd: GraphUpdate) -> None:
@@ -714,6 +725,7 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
                                      resets=resets)
     run.stats.states = len(tl.state_time)
     run.stats.rebuilds = getattr(run.backend, "rebuilds", 0)
+    run.stats.filter_handover_s = getattr(run.backend, "handover_time", None)
     run.stats.resets = len(resets)
     run.stats.wall_time = time.perf_counter() - wall0
     return RunResult(mode=cfg.mode, final=final, online=online, stats=run.stats, final_bias=bias,

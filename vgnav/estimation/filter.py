@@ -42,10 +42,23 @@ class FilterConfig:
             measurements at capture time; 0 = plain EKF).
         keep_marginal_covariances: store each state's position covariance as it
             leaves the window (for the final trajectory's covariances).
+        handover_deg: the run's filter starts as a fixed-lag smoother and hands over
+            to the EKF once the newest state's attitude sigma is below this on every
+            world axis [deg] (:mod:`vgnav.estimation.filter_bootstrap`); None: the EKF
+            from the first state.
+        bootstrap_lag: window of that start-up smoother [s].
     """
 
     lag: float = 0.0
     keep_marginal_covariances: bool = True
+    handover_deg: float | None = 5.0
+    bootstrap_lag: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.handover_deg is not None and not (np.isfinite(self.handover_deg) and 0 < self.handover_deg < 90):
+            raise ValueError(f"handover_deg must lie in (0, 90) deg or be None, got {self.handover_deg!r}")
+        if not (np.isfinite(self.bootstrap_lag) and self.bootstrap_lag > 0):
+            raise ValueError(f"bootstrap_lag must be > 0 s, got {self.bootstrap_lag!r}")
 
 
 MAX_INFLATION = 1e4
@@ -75,6 +88,20 @@ class MarginalizingFilter:
         self._cache: dict[int, StateEstimate] = {}
         self._cache_cov: dict[int, np.ndarray] = {}
         self.updates = 0
+
+    def start_from(self, values: gtsam.Values, keys: list[int], key_time: dict[int, float],
+                   R: np.ndarray) -> None:
+        """Start (or restart) the filter from a Gaussian over ``keys``: the mean ``values`` and
+        an upper-triangular square-root information ``R`` (``R^T R`` = information,
+        columns in the order of ``keys``, tangent space at the mean), e.g. the window of a
+        start-up smoother (:mod:`vgnav.estimation.filter_bootstrap`)."""
+        dims = {k: self.dim_of(k) for k in keys}
+        n = sum(dims.values())
+        if R.shape != (n, n):
+            raise ValueError(f"R must be {n}x{n} for these keys, got {R.shape}")
+        self.values, self.keys, self._dims = values, list(keys), dims
+        self.key_time = {k: float(key_time[k]) for k in keys}
+        self.R = np.asarray(R, float).copy()
 
     # -- core ---------------------------------------------------------------
     def update(self, upd: GraphUpdate) -> None:
