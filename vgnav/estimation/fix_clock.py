@@ -169,8 +169,8 @@ def _window_costs(t_fix, p_fix, w_fix, imu_t, p_imu, s_bias, grid) -> tuple[np.n
 
 
 def check_fix_clock(fixes: Sequence[Any], imu_t: np.ndarray, accel_body: np.ndarray, t_state: np.ndarray,
-                    q_world_body_wxyz: np.ndarray, accel_bias: np.ndarray | None = None
-                    ) -> tuple[FixClockCheck | None, FaultEvent | None]:
+                    q_world_body_wxyz: np.ndarray, accel_bias: np.ndarray | None = None,
+                    t_from: float | None = None) -> tuple[FixClockCheck | None, FaultEvent | None]:
     """Estimate the fixes' clock offset against the IMU's path shape (module docstring).
 
     Args:
@@ -179,6 +179,8 @@ def check_fix_clock(fixes: Sequence[Any], imu_t: np.ndarray, accel_body: np.ndar
         imu_t, accel_body: the IMU stamps [s] and specific force, body FLU [m/s^2].
         t_state, q_world_body_wxyz, accel_bias: the run's final states: times [s],
             attitudes (wxyz) and accelerometer biases [m/s^2].
+        t_from: fixes captured before this are not used [s] (the run's start-up, while its
+            attitude is not known yet).
 
     Returns:
         (the check, or None when no window has enough fixes; a ``time_offset`` event when
@@ -188,6 +190,10 @@ def check_fix_clock(fixes: Sequence[Any], imu_t: np.ndarray, accel_body: np.ndar
     t_state = np.asarray(t_state, float)
     if len(fixes) < MIN_FIXES_PER_WINDOW or imu_t.size < 2 or t_state.size < 2:
         return None, None
+    if t_from is not None:
+        fixes = [f for f in fixes if f.t >= t_from]
+        if len(fixes) < MIN_FIXES_PER_WINDOW:
+            return None, None
     order = np.argsort([f.t for f in fixes])
     fixes = [fixes[i] for i in order]
     t_fix = np.array([f.t for f in fixes], float)
