@@ -139,15 +139,18 @@ def _window_costs(t_fix, p_fix, w_fix, imu_t, p_imu, s_bias, grid) -> tuple[np.n
         poly = np.column_stack([tau ** n for n in range(n_poly)])
         keep = np.ones(tf.size, bool)
         costs = np.empty(grid.size)
-        for it, ds in enumerate(([0.0], grid)):  # pass 0 at d = 0 finds outliers, pass 1 scans
-            for g, d in enumerate(ds):
-                r = pf - np.column_stack([np.interp(tf + d, imu_t, p_imu[:, ax]) for ax in range(3)])
-                S = np.stack([np.stack([np.interp(tf + d, imu_t, s_bias[:, ax, j]) for j in range(3)], -1)
-                              for ax in range(3)], 1)           # (n, 3 axes, 3 bias)
+        for it, ds in enumerate((np.zeros(1), grid)):  # pass 0 at d = 0 finds outliers, pass 1 scans
+            # the IMU path and its bias sensitivity at every (offset, fix): one interp per series
+            tq = (tf[None, :] + np.asarray(ds)[:, None]).ravel()
+            P = np.stack([np.interp(tq, imu_t, p_imu[:, ax]) for ax in range(3)], -1).reshape(len(ds), tf.size, 3)
+            SB = np.stack([np.stack([np.interp(tq, imu_t, s_bias[:, ax, j]) for j in range(3)], -1)
+                           for ax in range(3)], 1).reshape(len(ds), tf.size, 3, 3)  # (G, n, 3 axes, 3 bias)
+            for g in range(len(ds)):
+                r = pf - P[g]
                 A = np.zeros((tf.size, 3, n_par))
                 for ax in range(3):
                     A[:, ax, ax * n_poly:(ax + 1) * n_poly] = poly
-                A[:, :, 3 * n_poly:] = S
+                A[:, :, 3 * n_poly:] = SB[g]
                 m = keep[:, None] * sw                            # (n, 3) whitening, outliers off
                 Aw = (A * m[:, :, None]).reshape(-1, n_par)
                 rw = (r * m).reshape(-1)
