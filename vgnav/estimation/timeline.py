@@ -176,6 +176,7 @@ class StateTimeline:
             self.gap_params.setGyroscopeCovariance(self._R_bs.T @ body_cov @ self._R_bs)  # body (FLU) -> IMU frame
         self.gaps: list[tuple[float, float]] = []  # IMU gaps (t_a, t_b) in the buffer, sorted
         self._gap_thr = np.inf
+        self._gap_thr_n = 0  # buffer size when the gap threshold was last measured
         self._imu_t = np.empty(0)
         self._imu_g = np.empty((0, 3))
         self._imu_a = np.empty((0, 3))
@@ -203,6 +204,7 @@ class StateTimeline:
         self._imu_g = np.asarray(gyro, float).reshape(-1, 3).copy()
         self._imu_a = np.asarray(accel, float).reshape(-1, 3).copy()
         self.gaps = []
+        self._gap_thr_n = 0
         self._find_gaps(0)
 
     def add_imu(self, t: np.ndarray, gyro: np.ndarray, accel: np.ndarray) -> None:
@@ -224,7 +226,13 @@ class StateTimeline:
         ts = self._imu_t
         if ts.size < 2:
             return
-        self._gap_thr = gap_threshold(float(np.median(np.diff(ts))), self.cfg.gap_factor, self.cfg.gap_min)
+        # the median interval is re-measured while the buffer is short and then whenever it
+        # has grown by a tenth (a median over the whole buffer at every call was 6 % of a
+        # batch run's driver time)
+        n_seen = self._gap_thr_n
+        if ts.size < 200 or ts.size > 1.1 * n_seen or ts.size < 0.5 * n_seen:
+            self._gap_thr = gap_threshold(float(np.median(np.diff(ts))), self.cfg.gap_factor, self.cfg.gap_min)
+            self._gap_thr_n = ts.size
         d = np.diff(ts[k0:])
         for k in np.flatnonzero(d > self._gap_thr):
             self.gaps.append((float(ts[k0 + k]), float(ts[k0 + k + 1])))

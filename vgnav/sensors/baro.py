@@ -15,6 +15,7 @@ Files (docs/flight-format.md): ``mav0/baro0/data.csv`` with header
 from __future__ import annotations
 
 import math
+import statistics
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,7 +220,7 @@ class BaroStepMonitor:
         dt = float(m.t) - prev[0]
         # the series' own recent climb rate (median of the last intervals): independent of
         # the estimate, so a diverging prediction cannot make every sample look like a jump
-        rate = float(np.median(self._rates)) if self._rates else 0.0
+        rate = float(statistics.median(self._rates)) if self._rates else 0.0  # 5 values: no numpy call
         jump = float(m.altitude) - prev[1] - rate * dt
         cfg = self.detector.cfg
         if abs(jump) <= max(self.JUMP_MIN_M, 5.0 * math.sqrt(2.0) * max(float(m.sigma), cfg.baro_sigma)):
