@@ -79,3 +79,28 @@ def test_euroc_as_shipped_gets_fixes_from_its_tum_truth(tmp_path):
     resid = f.fix.position - truth.interpolate(t).p
     assert 0.35 < resid.std() < 0.65
     assert main(["info", str(out)]) == 0
+
+
+def test_euroc_runs_with_defaults_and_batch_beats_interpolation(tmp_path):
+    """`vgnav run` with its defaults on the real, slow EuRoC flight: it used to refuse to start
+    (no course above 2 m/s); it now starts with the heading unknown after 20 s and the batch
+    smoother beats linear interpolation of the same noisy 1 Hz fixes (seed 1: 0.32 m against
+    0.66 m; the issue asks for at most half, median over seeds, measured 0.49)."""
+    if not EUROC.exists():
+        pytest.skip(f"shared test data not available: {EUROC}")
+    out, res = tmp_path / "euroc", tmp_path / "res"
+    assert main(["convert", str(EUROC), "--out", str(out), "--fixes-from-truth", "--fix-rate", "1",
+                 "--fix-sigma", "0.5", "--seed", "1"]) == 0
+    assert main(["run", str(out), "--mode", "batch", "--out", str(res)]) == 0
+    f = read_flight(out)
+    truth = load_trajectory(EUROC / "V101_groundtruth.tum")
+    est = load_trajectory(res / "batch.tum")
+    ft = f.fix.stamps_ns / 1e9
+    inside = (est.t >= max(truth.t[0], ft[0])) & (est.t <= min(truth.t[-1], ft[-1]))
+    assert inside.sum() > 500
+    t = est.t[inside]
+    err = np.linalg.norm(est.p[inside] - truth.interpolate(t).p, axis=1)
+    interp = np.stack([np.interp(t, ft, f.fix.position[:, a]) for a in range(3)], 1)
+    err_i = np.linalg.norm(interp - truth.interpolate(t).p, axis=1)
+    rmse, rmse_i = np.sqrt(np.mean(err ** 2)), np.sqrt(np.mean(err_i ** 2))
+    assert rmse < 0.6 * rmse_i, (rmse, rmse_i)

@@ -31,6 +31,10 @@ from vgnav.estimation.measurements import LandmarkPoseFix, PositionFix
 from vgnav.estimation.yaw_gsf_types import YawGsfConfig
 
 
+UNKNOWN_YAW_SIGMA = 1.0
+"""Yaw sigma [rad] of a start whose heading is unknown (``InitConfig.unknown_heading_after_s``)."""
+
+
 class HeadingInit(Enum):
     """Where the initial heading (yaw) comes from when no landmark pose, magnetometer
     heading or ``initial_heading`` gives it."""
@@ -75,6 +79,11 @@ class InitConfig:
             GSF's yaw and its (wide) sigma: a flight without horizontal acceleration (a
             straight leg, a hover) would otherwise get only the GSF's unsmoothed output;
             the graph's states keep the ``init`` flag until their own yaw sigma is small.
+        unknown_heading_after_s: COURSE start: when no course (nor a heading) is known this
+            long after the first fix [s], start anyway with the heading unknown (yaw 0, sigma
+            ``UNKNOWN_YAW_SIGMA``) and leave it to the estimator: the smoothers re-linearise and
+            the filter starts as a smoother (EuRoC V1_01, a slow flight: batch 0.31-0.44 m RMSE
+            from a yaw 0 or 1.5 rad off, where ``vgnav run`` had refused to start). None: wait.
     """
 
     window: float = 3.0
@@ -95,10 +104,14 @@ class InitConfig:
     gsf_settle_s: float = 15.0
     gsf_min_yaw_sigma_deg: float = 1.0
     gsf_timeout_s: float = 20.0
+    unknown_heading_after_s: float | None = 20.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.heading, HeadingInit):
             raise ValueError(f"heading must be a HeadingInit, got {self.heading!r}")
+        if self.unknown_heading_after_s is not None and not (
+                np.isfinite(self.unknown_heading_after_s) and self.unknown_heading_after_s > 0):
+            raise ValueError(f"unknown_heading_after_s must be > 0 s or None, got {self.unknown_heading_after_s!r}")
         for k in ("gsf_settle_s", "gsf_timeout_s"):
             v = getattr(self, k)
             if not (np.isfinite(v) and v > 0):
@@ -212,7 +225,9 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
         return None
     t_last = fixes[-1].t
     fit = _choose_window(fixes, cfg)
-    if fit is None and cfg.initial_heading is None:
+    unknown = (cfg.initial_heading is None and cfg.unknown_heading_after_s is not None
+               and t_last - fixes[0].t >= cfg.unknown_heading_after_s)
+    if fit is None and cfg.initial_heading is None and not unknown:
         return None
     if fit is None:  # known heading: the last fixes' mean, at rest
         win = [f for f in fixes if f.t >= t_last - cfg.window]
@@ -229,6 +244,8 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
         sigma_yaw = min(float(sigma_v / speed) + 0.05, 0.5)
     elif cfg.initial_heading is not None:
         yaw, sigma_yaw = float(cfg.initial_heading), 0.1
+    elif unknown:  # no course yet (slow, hovering, turning): the heading is left to the estimator
+        yaw, sigma_yaw = 0.0, UNKNOWN_YAW_SIGMA
     else:
         return None
     t_start = t_last
