@@ -20,7 +20,6 @@ from gtsam.symbol_shorthand import V, X
 
 from vgnav.estimation.config import EstimatorConfig, EstimatorMode
 from vgnav.estimation.driver import run_estimator
-from vgnav.estimation.filter import FilterConfig
 from vgnav.estimation.filter_bootstrap import attitude_sigmas_world, window_information
 from vgnav.estimation.stream import flight_stream, groundtruth_trajectory
 from vgnav.runner import estimator_config

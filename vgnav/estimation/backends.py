@@ -229,7 +229,7 @@ class IncrementalBackend:
             init = gtsam.Values()
             try:
                 for k in keys:
-                    init.insert(_single(start if start.exists(k) else current, k, self.blocks))
+                    init.insert(single_value(start if start.exists(k) else current, k, self.blocks))
                 sol = batch_optimize(graph, init, self.cfg)
                 err = graph.error(sol)
             except (RuntimeError, IndexError):
@@ -241,7 +241,7 @@ class IncrementalBackend:
             return
         full = gtsam.Values()
         for k in current.keys():
-            full.insert(_single(best if best.exists(k) else current, k, self.blocks))
+            full.insert(single_value(best if best.exists(k) else current, k, self.blocks))
         self._rebuild_from(factors, marginal, full, dict(self._key_time))
         self.rebuilds += 1
         self.reset_times.append(float(newest))
@@ -254,7 +254,7 @@ class IncrementalBackend:
         old solver's estimate cannot be read (normally ``calculateEstimate`` is used)."""
         for k in upd.timestamps:
             if upd.values.exists(k) and not self._values.exists(k):
-                self._values.insert(_single(upd.values, k, self.blocks))
+                self._values.insert(single_value(upd.values, k, self.blocks))
         if self.cfg.lag is not None and self._updates_since_prune == 0:
             for k in list(self._values.keys()):
                 if k not in self._key_time:
@@ -279,7 +279,7 @@ class IncrementalBackend:
             self._handle_factor.pop(h, None)
         for k in upd.values.keys():
             if not values.exists(k):
-                values.insert(_single(upd.values, k, self.blocks))
+                values.insert(single_value(upd.values, k, self.blocks))
         key_time = {**self._key_time, **upd.timestamps}
         for with_new in (True, False):
             factors = dict(self._handle_factor)
@@ -312,7 +312,7 @@ class IncrementalBackend:
         keep = gtsam.Values()
         for k in values.keys():
             if k in used:
-                keep.insert(_single(values, k, self.blocks))
+                keep.insert(single_value(values, k, self.blocks))
         if self.cfg.lag is None:
             res = self._solver.update(graph, keep)
         else:
@@ -445,7 +445,7 @@ def _key_type(key: int, blocks: tuple[StateBlock, ...] = ()) -> str:
     raise KeyError(f"key type {c!r} is neither a core key nor one of the run's state blocks")
 
 
-def _single(values: gtsam.Values, key: int, blocks: tuple[StateBlock, ...] = ()) -> gtsam.Values:
+def single_value(values: gtsam.Values, key: int, blocks: tuple[StateBlock, ...] = ()) -> gtsam.Values:
     """A Values holding only ``key`` copied from ``values``."""
     out = gtsam.Values()
     out.insert(key, getattr(values, "at" + _key_type(key, blocks))(key))

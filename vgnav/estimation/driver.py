@@ -232,7 +232,6 @@ class _Run:
     def attach(self, m) -> bool:
         """Try to add m; False if it must wait for more IMU."""
         tl = self.timeline
-        policy = self.cfg.delay_policy
         if is_binary(m):
             i, u1 = tl.state_at(m.t_from, self.estimate)
             if i is None:

@@ -29,7 +29,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import X
 
-from vgnav.estimation.backends import IncrementalBackend, SmootherConfig, _single
+from vgnav.estimation.backends import IncrementalBackend, SmootherConfig, single_value
 from vgnav.estimation.factors import key_dim
 from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
 from vgnav.estimation.timeline import GraphUpdate, StateEstimate
@@ -77,11 +77,6 @@ class BootstrappedFilter:
         self._smoother_done: IncrementalBackend | None = None  # after the hand-over: its cache
         self._cache: dict[int, StateEstimate] = {}
         self._cache_cov: dict[int, np.ndarray] = {}
-
-    @property
-    def smoothing(self) -> bool:
-        """True before the hand-over."""
-        return self.smoother is not None
 
     @property
     def reset_times(self) -> list[float]:
@@ -225,5 +220,5 @@ def window_information(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, 
 def _subset(values: gtsam.Values, keys: list[int], blocks: tuple[StateBlock, ...]) -> gtsam.Values:
     out = gtsam.Values()
     for k in keys:
-        out.insert(_single(values, k, blocks))
+        out.insert(single_value(values, k, blocks))
     return out
