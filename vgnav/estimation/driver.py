@@ -25,7 +25,7 @@ from vgnav.estimation.batch import BatchReport, solve_run_graph
 from vgnav.estimation.config import DelayPolicy, EstimatorConfig, EstimatorMode
 from vgnav.estimation.filter_bootstrap import BootstrappedFilter
 from vgnav.estimation.frontend import FrameFrontend, NavPrediction
-from vgnav.estimation.fix_clock import check_fix_clock
+from vgnav.estimation.fix_clock import check_run_fix_clock
 from vgnav.estimation.faults import ResetMonitor, drop_duplicate_fixes, split_fixes_outside
 from vgnav.estimation.health import FaultEvent, HealthTrack, Innovation, covariance_ok, health_track
 from vgnav.estimation.imu_noise import ImuNoiseEstimate, apply_imu_noise
@@ -56,10 +56,6 @@ class MeasurementStream:
     imu_accel: np.ndarray
     measurements: tuple = ()
     faults: tuple[FaultEvent, ...] = ()
-
-
-CLOCK_SKIP_START_S = 15.0   # the fix-clock check leaves out the first seconds of a run [s]
-CLOCK_YAW_KNOWN_DEG = 5.0   # ... and, online, the states before the yaw sigma drops below this [deg]
 
 
 @dataclass
@@ -702,22 +698,11 @@ def run_estimator(stream: MeasurementStream, cfg: EstimatorConfig, *, progress=N
     cov_ok_final = None if final.cov_p is None else np.array([covariance_ok(c) for c in final.cov_p])
     faults = tuple(stream.faults) + tuple(run.faults) + (run.monitor.events() if run.monitor else ())
     resets = tuple(getattr(run.backend, "reset_times", ())) + tuple(run.reset_times)
-    # The clock check integrates the IMU with the run's attitude, so it leaves out the
-    # start-up (15 s, and online until the yaw sigma is below 5 deg), whose attitude is not
-    # known yet. It used to run only on runs without resets or gated fixes, because the
-    # diverging filter's attitude "found" +/-2 s on clean flights; with the filter locked
-    # (filter_bootstrap) it runs on every run: 0 false alarms on 24 clean runs (6 families x
-    # 2 seeds, filter and iSAM2), the offset found on 6 of the 8 figure-8 / aggressive-turn
-    # runs whose fixes were stamped 2 s late, where the resets had hidden it.
-    clock = None
-    if len(final.t):
-        t_from = float(final.t[0]) + CLOCK_SKIP_START_S
-        ys = np.asarray(run.online_yaw_sigma, float)
-        known = np.flatnonzero(ys < np.radians(CLOCK_YAW_KNOWN_DEG))
-        if cfg.mode.online and ys.size:
-            t_from = max(t_from, float(np.min(np.asarray(run.online_t)[known])) if known.size else np.inf)
-        _, clock = check_fix_clock([m for m in stream.measurements if isinstance(m, PositionFix)], stream.imu_t,
-                                   stream.imu_accel, final.t, final.q_wxyz, bias[:, :3], t_from=t_from)
+    # fault case B8 (docs/faults.md), on the run's own attitude, start-up left out
+    clock = check_run_fix_clock([m for m in stream.measurements if isinstance(m, PositionFix)], stream.imu_t,
+                                stream.imu_accel, final.t, final.q_wxyz, bias[:, :3],
+                                online_t=run.online_t if cfg.mode.online else None,
+                                online_yaw_sigma=run.online_yaw_sigma)
     if clock is not None:  # fault case B8: flagged, not re-stamped (docs/faults.md)
         warnings.warn(f"{clock.detail}: the fixes' stamps disagree with the IMU clock (fault_time_offset)")
         faults += (clock,)
