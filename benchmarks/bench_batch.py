@@ -526,7 +526,6 @@ class GraphOnlyBackend:
 def section_proto(stream, cfg, gt, repeat: int) -> None:
     from vgnav.estimation import driver
     from vgnav.estimation.backends import read_state
-    from vgnav.estimation.batch import batch_covariances, solve_batch
 
     print("\n== (e) prototypes: run_estimator(BATCH) variants (in-process, best of the repeats) ==")
 
@@ -534,29 +533,20 @@ def section_proto(stream, cfg, gt, repeat: int) -> None:
         p = np.stack([np.interp(traj.t, gt.t, gt.p[:, k]) for k in range(3)], 1)
         return float(np.sqrt(np.mean(np.sum((traj.p - p) ** 2, 1))))
 
-    def variant(name: str, vcfg, patches=(), new_batch=False):
+    def variant(name: str, vcfg, patches=()):
         best = None
         for _ in range(repeat):
             cap: dict = {}
-            tm = Timers()
+            orig_solve = driver.solve_run_graph
 
-            def opt(graph, initial, scfg):
+            def solve(factors, initial, pose_keys, **kw):
                 t = time.perf_counter()
-                v, rep = solve_batch(graph, initial, max_iterations=scfg.lm_max_iterations)
-                cap.update(rep=rep, graph=graph, lm=time.perf_counter() - t)
-                return v
-
-            def cov(graph, values, idx):
-                t = time.perf_counter()
-                out = (batch_covariances(graph, values, [X(i) for i in idx]) if new_batch
-                       else orig_cov(graph, values, idx))
-                cap["cov"] = time.perf_counter() - t
+                out = orig_solve(factors, initial, pose_keys, **kw)
+                cap.update(rep=out[2], factors=list(factors), total=time.perf_counter() - t)
                 return out
 
-            orig_cov = driver.batch_position_covariances
             with ExitStack() as stack:
-                stack.enter_context(mock.patch.object(driver, "batch_optimize", opt))
-                stack.enter_context(mock.patch.object(driver, "batch_position_covariances", cov))
+                stack.enter_context(mock.patch.object(driver, "solve_run_graph", solve))
                 for owner, attr, fn in patches:
                     stack.enter_context(mock.patch.object(owner, attr, fn))
                 w0, c0 = time.perf_counter(), time.process_time()
@@ -565,18 +555,17 @@ def section_proto(stream, cfg, gt, repeat: int) -> None:
             if best is None or c < best[1]:
                 best = (w, c, cap, res)
         w, c, cap, res = best
-        rep, g = cap["rep"], cap["graph"]
-        kinds = Counter(type(g.at(k)).__name__ for k in range(g.size()))
-        print(f"  {name:34s} {w:6.2f} {c:6.2f} {cap['lm']:6.2f} {cap.get('cov', 0.0):6.2f} {rep.iterations:4d} "
-              f"{rep.initial_error:9.2e} {rep.final_error:10.2f} {rmse(res.final):6.3f} "
+        rep = cap["rep"]
+        kinds = Counter(type(f).__name__ for f in cap["factors"])
+        print(f"  {name:34s} {w:6.2f} {c:6.2f} {rep.seconds:6.2f} {cap['total'] - rep.seconds:6.2f} "
+              f"{rep.iterations:4d} {rep.initial_error:9.2e} {rep.final_error:10.2f} {rmse(res.final):6.3f} "
               f"{kinds['GPSFactor'] + kinds['GPSFactorArm']:5d} {kinds['BarometricFactor']:5d} {len(res.innovations):5d}",
               flush=True)
 
     print(f"  {'variant':34s} {'wall':>6s} {'CPU':>6s} {'LM':>6s} {'cov':>6s} {'it':>4s} {'e0':>9s} {'e_final':>10s} "
           f"{'RMSE':>6s} {'fixes':>5s} {'baro':>5s} {'innov':>5s}")
     variant("V0 as is (fixed lag 5 s)", cfg)
-    variant("V0' + batch_covariances", cfg, new_batch=True)
-    variant("V1 pre-pass fixed lag 1.5 s", replace(cfg, fixed_lag=1.5), new_batch=True)
+    variant("V1 pre-pass fixed lag 1.5 s", replace(cfg, fixed_lag=1.5))
     orig_est = driver._Run.estimate
 
     def flush_every(n):
@@ -587,15 +576,16 @@ def section_proto(stream, cfg, gt, repeat: int) -> None:
             return orig_est(self, i)
         return est
 
-    variant("V2 pre-pass flush every 5 states", cfg, [(driver._Run, "estimate", flush_every(5))], new_batch=True)
+    variant("V2 pre-pass flush every 5 states", cfg, [(driver._Run, "estimate", flush_every(5))])
     orig_init = driver._Run.__init__
 
     def graph_only(self, rcfg, blocks):
         orig_init(self, rcfg, blocks)
         self.backend = GraphOnlyBackend(blocks)
 
-    variant("V3 pre-pass without optimisation", cfg, [(driver._Run, "__init__", graph_only)], new_batch=True)
-    print("  wall/CPU: run_estimator [s]; LM, cov: inside it [s]; it, e0, e_final: solve_batch's report; RMSE [m] of "
+    variant("V3 pre-pass without optimisation", cfg, [(driver._Run, "__init__", graph_only)])
+    print("  wall/CPU: run_estimator [s]; LM: the solves, cov: the rest of solve_run_graph (covariances) [s]; "
+          "it, e0, e_final: its report; RMSE [m] of "
           "the final estimate; fixes/baro: factors in the batch graph; innov: innovations recorded")
 
 
