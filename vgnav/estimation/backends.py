@@ -108,6 +108,7 @@ class IncrementalBackend:
         self._updates_since_prune = 0
         self._values = gtsam.Values()                 # last good estimate (for rebuilds)
         self._live_cache: dict[int, StateEstimate] = {}  # estimates read since the last solver change
+        self._live_marginals: dict[int, np.ndarray] = {}  # pose marginals read since then
         self.rebuilds = 0
         self.reset_times: list[float] = []            # newest state time of each divergence reset [s]
         self._make()
@@ -122,6 +123,11 @@ class IncrementalBackend:
     def _isam(self) -> gtsam.ISAM2:
         return self._solver if self.cfg.lag is None else self._solver.getISAM2()
 
+    def _solver_changed(self) -> None:
+        """Forget the estimates and marginals read from the solver's previous state."""
+        self._live_cache.clear()
+        self._live_marginals.clear()
+
     def _expiring(self, newest: float) -> list[int]:
         if self.cfg.lag is None:
             return []
@@ -131,7 +137,7 @@ class IncrementalBackend:
         """Apply one update (new factors/values, removals)."""
         if upd.empty():
             return
-        self._live_cache.clear()
+        self._solver_changed()
         self._newest = max([self._newest, *upd.timestamps.values()])
         newest = self._newest
         # Cache estimates of states about to leave the fixed-lag window.
@@ -162,6 +168,7 @@ class IncrementalBackend:
             warnings.warn(f"iSAM2 update failed ({exc}); rebuilding from the last good estimate")
             self._rebuild(upd)
             return
+        self._solver_changed()  # the expiring states' reads above saw the solver before this update
         for (h, f), idx in zip(upd.factors, res.getNewFactorsIndices()):
             self._handle_index[h] = int(idx)
             self._handle_factor[h] = f
@@ -298,7 +305,7 @@ class IncrementalBackend:
 
     def _rebuild_from(self, factors: dict[int, gtsam.NonlinearFactor], marginal: list[gtsam.NonlinearFactor],
                       values: gtsam.Values, key_time: dict[int, float]) -> None:
-        self._live_cache.clear()
+        self._solver_changed()
         self._make()
         live = set(key_time) if self.cfg.lag is not None else None
         graph = gtsam.NonlinearFactorGraph()
@@ -358,8 +365,8 @@ class IncrementalBackend:
         if self.cfg.lag is not None and X(i) not in self._key_time:
             return None
         try:
-            cov = self._solver.marginalCovariance(X(i))
-        except (RuntimeError, IndexError):
+            cov = self.pose_covariance(i)
+        except KeyError:
             return None
         return position_covariance_world(self.estimate(i).nav.pose(), cov)
 
@@ -368,19 +375,25 @@ class IncrementalBackend:
         if self.cfg.lag is not None and X(i) not in self._key_time:
             return self.position_covariance(i), None
         try:
-            cov = self._solver.marginalCovariance(X(i))
-        except (RuntimeError, IndexError):
+            cov = self.pose_covariance(i)
+        except KeyError:
             return None, None
         pose = self.estimate(i).nav.pose()
         return position_covariance_world(pose, cov), yaw_sigma_world(pose, cov)
 
     def pose_covariance(self, i: int) -> np.ndarray:
         """Marginal covariance of the live state i's pose (6x6, GTSAM's body-frame tangent
-        [rotation, translation]). Raises KeyError for a state the solver does not hold."""
+        [rotation, translation]), computed once per solver state (the driver, the filter's
+        start-up check and the gates ask for the newest state's several times between two
+        updates). Raises KeyError for a state the solver does not hold."""
+        hit = self._live_marginals.get(i)
+        if hit is not None:
+            return hit
         try:
-            return np.asarray(self._solver.marginalCovariance(X(i)))
+            cov = self._live_marginals[i] = np.asarray(self._solver.marginalCovariance(X(i)))
         except (RuntimeError, IndexError) as exc:
             raise KeyError(f"state {i} is not live in the smoother") from exc
+        return cov
 
     def window(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, dict[int, float]]:
         """The solver's factors (fixed-lag: with the marginal factors of the states that left
@@ -403,7 +416,7 @@ class IncrementalBackend:
         """
         if self.cfg.lag is not None:
             return
-        self._live_cache.clear()
+        self._solver_changed()
         for _ in range(iterations):
             try:
                 self._solver.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, None, None, True)

@@ -263,11 +263,16 @@ class MarginalizingFilter:
         return position_covariance_world(pose, cov), yaw_sigma_world(pose, cov)
 
     def final_estimates(self, indices: list[int]) -> dict[int, StateEstimate]:
-        out = {}
-        for i in indices:
-            try:
-                out[i] = self.estimate(i)
-            except KeyError:
-                pass
-        return out
+        return known_estimates(self.estimate, indices)
+
+
+def known_estimates(estimate, indices: list[int]) -> dict[int, StateEstimate]:
+    """``{i: estimate(i)}`` for the states ``estimate`` knows (it raises KeyError for the others)."""
+    out = {}
+    for i in indices:
+        try:
+            out[i] = estimate(i)
+        except KeyError:
+            pass
+    return out
 

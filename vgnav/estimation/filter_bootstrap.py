@@ -31,7 +31,7 @@ from gtsam.symbol_shorthand import X
 
 from vgnav.estimation.backends import IncrementalBackend, SmootherConfig, single_value
 from vgnav.estimation.factors import key_dim
-from vgnav.estimation.filter import FilterConfig, MarginalizingFilter
+from vgnav.estimation.filter import FilterConfig, MarginalizingFilter, known_estimates
 from vgnav.estimation.timeline import GraphUpdate, StateEstimate
 from vgnav.sensors.base import StateBlock
 
@@ -180,13 +180,7 @@ class BootstrappedFilter:
         """Each state's estimate as it left the filter (or the smoother before the hand-over)."""
         if self.smoother is not None:
             return self.smoother.final_estimates(indices)
-        out = {}
-        for i in indices:
-            try:
-                out[i] = self.estimate(i)
-            except KeyError:
-                pass
-        return out
+        return known_estimates(self.estimate, indices)
 
 
 def window_information(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, marg: list[int],
