@@ -129,3 +129,35 @@ def test_a_200hz_flight_has_no_slow_imu_flag(tmp_path, capsys):
     _, flags, _ = read_health_csv(tmp_path / "r" / "filter_health.csv")
     assert not any("fault_imu_rate_low" in f for f in flags)
     assert not (tmp_path / "r" / "autopilot.tum").exists()
+
+
+def test_the_short_hop_log_runs_every_mode_from_its_first_fixes(tmp_path, capsys):
+    """sample_log_small.ulg: 6.5 s, a 1.2 m hop, no course and shorter than the 20 s after which
+    the course start gives up waiting. It used to be refused ("could not initialise"); its
+    magnetometer now gives the start's heading at the first fixes (and a flight without one
+    would start there at the stream's end). Every mode's track starts within 0.5 s of the
+    first fix inside the IMU span and stays within a few metres of the GNSS track; the WMM
+    date is the log's UTC (no 1970 warning)."""
+    small = DATA / "px4" / "sample_log_small.ulg"
+    _need(small)
+    from vgnav.loaders import load_log
+
+    out = tmp_path / "r"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert main(["run", str(small), "--mode", "all", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert not [w for w in caught if "World Magnetic Model" in str(w.message)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fl = load_log(small, emit_warnings=False).flight
+    t_fix, p_fix = _gnss_ref(fl)
+    t_imu_end = (fl.imu.stamps_ns[-1] - fl.imu.stamps_ns[0]) / 1e9
+    first = t_fix[(t_fix >= 0.0) & (t_fix <= t_imu_end)][0]
+    boot0 = fl.imu.stamps_ns[0] / 1e9
+    for name in ("batch", "isam2", "fixed-lag", "filter", "isam2_online", "filter_online"):
+        tr = read_tum(out / f"{name}.tum")
+        t = np.asarray(tr.t, float) - boot0
+        assert t[0] - first < 0.5, name
+        ref = np.column_stack([np.interp(t, t_fix, p_fix[:, k]) for k in range(3)])
+        assert np.sqrt(np.mean(np.sum((np.asarray(tr.p) - ref) ** 2, axis=1))) < 3.0, name

@@ -247,8 +247,9 @@ def _yaw(q_wxyz: np.ndarray) -> np.ndarray:
     return Rotation.from_quat(np.asarray(q_wxyz)[:, [1, 2, 3, 0]]).as_euler("ZYX")[:, 0]
 
 
-def _run_hover(monkeypatch, yaw_error_deg: float, yaw_sigma: float | None):
-    """Online yaw error [deg] vs time, and the final hard-iron estimate of the last state."""
+def _run_hover(monkeypatch, yaw_error_deg: float | None, yaw_sigma: float | None):
+    """Online yaw error [deg] vs time, the final hard-iron estimate of the last state, and the
+    run's stats (``yaw_error_deg`` None: the default start, no initial heading given)."""
     import vgnav.estimation.driver as D
     import vgnav.estimation.startup as S
     from vgnav.estimation.config import EstimatorConfig, EstimatorMode
@@ -281,8 +282,9 @@ def _run_hover(monkeypatch, yaw_error_deg: float, yaw_sigma: float | None):
         return real_traj(times, ests, covs)
 
     monkeypatch.setattr(D, "_to_trajectory", record)
-    cfg = EstimatorConfig(mode=EstimatorMode.ISAM2,
-                          init=InitConfig(initial_heading=YAW0 + math.radians(yaw_error_deg)))
+    cfg = (EstimatorConfig(mode=EstimatorMode.ISAM2) if yaw_error_deg is None else
+           EstimatorConfig(mode=EstimatorMode.ISAM2,
+                           init=InitConfig(initial_heading=YAW0 + math.radians(yaw_error_deg))))
     res = D.run_estimator(stream, cfg)
     gt = groundtruth_trajectory(fl)
     on = res.online
@@ -290,7 +292,7 @@ def _run_hover(monkeypatch, yaw_error_deg: float, yaw_sigma: float | None):
     err = np.degrees(np.angle(np.exp(1j * (_yaw(on.q_wxyz) - _yaw(gt.q_wxyz[k])))))
     times, ests = seen[0]                   # the first call is the final estimate
     bias = np.asarray(ests[int(np.argmax(times))].block_value(mag.MAG_BIAS))
-    return on.t, err, bias
+    return on.t, err, bias, res.stats
 
 
 @pytest.mark.parametrize("yaw_error_deg,yaw_sigma", [(40.0, 0.5), (15.0, None)])
@@ -305,9 +307,64 @@ def test_magnetometer_gives_heading_at_start_up_on_a_hover(monkeypatch, yaw_erro
     absorbs the part of the 5 % strength error that does not turn with the body (the
     vertical, 0.05 x 40 uT = 2 uT); the horizontal components, which give the heading,
     to within 1 uT (measured error 2.6 uT in all, 0.2 uT horizontally)."""
-    t, err, bias = _run_hover(monkeypatch, yaw_error_deg, yaw_sigma)
+    t, err, bias, _stats = _run_hover(monkeypatch, yaw_error_deg, yaw_sigma)
     assert abs(err[np.argmin(np.abs(t - 0.5))]) > yaw_error_deg - 5.0     # it did start wrong
     assert np.abs(err[t >= 10.0]).max() < 5.0
     strength = np.linalg.norm(mag.world_field_of(SURVEY_ORIGIN, DEFAULT_T0_NS))
     assert np.linalg.norm(bias - HARD_IRON) < 0.05 * strength + 1.0
     assert np.linalg.norm(bias[:2] - HARD_IRON[:2]) < 1.0
+
+
+def test_default_start_takes_the_magnetometer_heading_at_the_first_fix(monkeypatch):
+    """No initial heading, no motion: the default (course) start would wait 20 s for a course.
+    With a magnetometer it starts at the first fix, its yaw linearised at the tilt-compensated
+    heading of the samples (hard iron unknown: the yaw sigma stays that of an unknown heading,
+    so the 9 uT hard iron, ~25 deg of heading here, does not lock in) and the field factors
+    converge it: the same bounds as with a given heading (measured: 0.1 s start, yaw error
+    under 3 deg from 10 s on)."""
+    t, err, bias, stats = _run_hover(monkeypatch, None, None)
+    assert stats.t_init < 1.0                          # the first fix, not 20 s later
+    assert np.abs(err[t >= 10.0]).max() < 5.0
+    strength = np.linalg.norm(mag.world_field_of(SURVEY_ORIGIN, DEFAULT_T0_NS))
+    assert np.linalg.norm(bias - HARD_IRON) < 0.05 * strength + 1.0
+    assert np.linalg.norm(bias[:2] - HARD_IRON[:2]) < 1.0
+
+
+@pytest.mark.parametrize("yaw,roll,pitch", [(0.3, 0.0, 0.0), (-2.5, 0.2, -0.1), (3.0, -0.3, 0.25)])
+def test_tilt_compensated_yaw_recovers_the_attitude_yaw(yaw, roll, pitch):
+    """Closed form: the body reads R^T f_world; levelled with the true roll and pitch, the yaw
+    that maps it onto the model field is the attitude's yaw."""
+    f_w = mag.world_field_of(SURVEY_ORIGIN, DEFAULT_T0_NS)
+    R = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    R_level = Rotation.from_euler("ZYX", [0.0, pitch, roll]).as_matrix()
+    got = mag.tilt_compensated_yaw(R_level, R.T @ f_w, f_w)
+    assert abs(np.angle(np.exp(1j * (got - yaw)))) < 1e-9
+    m = mag.MagField(t=0.0, field_body=R.T @ f_w, sigma=0.5, world_field=f_w)
+    assert m.heading_hint(R_level) == pytest.approx(got)
+    vertical = R_level.T @ np.array([0.0, 0.0, -40.0])      # levelled, the field points straight down
+    assert mag.tilt_compensated_yaw(R_level, vertical, f_w) is None
+
+
+def test_a_short_hover_without_magnetometer_starts_at_its_first_fixes():
+    """The same 15 s hover without the magnetometer: no course, no heading, and the stream ends
+    before the course start's 20 s wait. It used to raise "could not initialise"; now the
+    start is at the first fixes with the heading unknown (every state flagged ``init``, the
+    position still follows the fixes)."""
+    from vgnav.estimation.config import EstimatorConfig, EstimatorMode
+    from vgnav.estimation.driver import run_estimator
+    from vgnav.estimation.stream import flight_stream, groundtruth_trajectory
+
+    fl = _hover_flight()
+    fl = replace(fl, sensors={k: v for k, v in fl.sensors.items() if k != "mag"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_estimator(flight_stream(fl), EstimatorConfig(mode=EstimatorMode.FILTER))
+    assert res.stats.t_init < 1.0
+    gt = groundtruth_trajectory(fl)
+    fin = res.final
+    assert fin.t[0] < 1.0 and fin.t[-1] > HOVER_S - 1.0
+    err = np.linalg.norm(fin.p - gt.interpolate(fin.t).p, axis=1)
+    fix_err = np.linalg.norm(fl.fix.position - gt.interpolate((fl.fix.stamps_ns - fl.imu.stamps_ns[0]) / 1e9).p,
+                             axis=1)
+    # the 15 fixes (sigma 3 / 3 / 5 m) scatter by ~7 m: the estimate averages them (measured 3.9 m)
+    assert np.sqrt(np.mean(err ** 2)) < 0.8 * np.sqrt(np.mean(fix_err ** 2))

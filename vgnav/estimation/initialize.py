@@ -9,12 +9,16 @@ Choices (documented in docs/estimation.md):
   valid while still or in unaccelerated flight);
 * heading: a landmark pose's yaw, else the course of the fitted velocity when
   the horizontal speed exceeds ``min_speed`` (yaw = course), else the user's
-  ``initial_heading``; without any of them the estimator keeps waiting;
+  ``initial_heading``, else a sensor's heading hint (a magnetometer's tilt-compensated
+  heading: the linearisation point of a start whose yaw sigma stays ``UNKNOWN_YAW_SIGMA``,
+  because the hard iron is not known yet), else, ``unknown_heading_after_s`` after the first
+  fix (or when the stream ends), yaw 0 with that sigma; before that the estimator keeps
+  waiting;
 * biases: zero with priors of a few times the expected turn-on bias.
 
-This is the :attr:`HeadingInit.COURSE` start (and the start with a known heading or a
-landmark pose). The default, :attr:`HeadingInit.GSF`, starts at the first fix with the
-heading unknown and takes the heading from the yaw Gaussian-sum filter
+This is the :attr:`HeadingInit.COURSE` start (the default, also the start with a known
+heading or a landmark pose). :attr:`HeadingInit.GSF` (opt-in) starts at the first fix with
+the heading unknown and takes the heading from the yaw Gaussian-sum filter
 (:mod:`vgnav.estimation.startup`, docs/yaw-alignment.md).
 """
 
@@ -199,7 +203,8 @@ def determines_pose(m: LandmarkPoseFix, cfg: InitConfig) -> bool:
 
 
 def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel: np.ndarray,
-                   cfg: InitConfig) -> tuple[float, StatePrior] | None:
+                   cfg: InitConfig, heading_hint: float | None = None,
+                   force_unknown: bool = False) -> tuple[float, StatePrior] | None:
     """Initial time and prior from what has arrived so far, or None to keep waiting.
 
     Args:
@@ -207,6 +212,11 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
         poses: landmark pose fixes arrived so far.
         accel: (N, 3) accelerometer samples of the window before the start [m/s^2].
         cfg: options.
+        heading_hint: a yaw [rad] (world ENU, from east counter-clockwise) that a sensor
+            suggests (a magnetometer sample, its hard iron unknown): used as the start's
+            yaw, with the sigma of an unknown heading, when no course or initial heading is
+            known; the sensor's own factors then pull the heading in.
+        force_unknown: start now even when no heading is known (the stream has ended).
     """
     roll, pitch = roll_pitch_from_accel(accel.mean(axis=0)) if len(accel) else (0.0, 0.0)
     a_h = horizontal_accel_bound(accel)
@@ -225,8 +235,9 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
         return None
     t_last = fixes[-1].t
     fit = _choose_window(fixes, cfg)
-    unknown = (cfg.initial_heading is None and cfg.unknown_heading_after_s is not None
-               and t_last - fixes[0].t >= cfg.unknown_heading_after_s)
+    unknown = cfg.initial_heading is None and (
+        force_unknown or heading_hint is not None
+        or (cfg.unknown_heading_after_s is not None and t_last - fixes[0].t >= cfg.unknown_heading_after_s))
     if fit is None and cfg.initial_heading is None and not unknown:
         return None
     if fit is None:  # known heading: the last fixes' mean, at rest
@@ -245,7 +256,7 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
     elif cfg.initial_heading is not None:
         yaw, sigma_yaw = float(cfg.initial_heading), 0.1
     elif unknown:  # no course yet (slow, hovering, turning): the heading is left to the estimator
-        yaw, sigma_yaw = 0.0, UNKNOWN_YAW_SIGMA
+        yaw, sigma_yaw = (0.0 if heading_hint is None else float(heading_hint)), UNKNOWN_YAW_SIGMA
     else:
         return None
     t_start = t_last

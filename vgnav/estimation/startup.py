@@ -179,9 +179,11 @@ class Startup:
         return None
 
     def at_end(self, fed: int) -> StartDecision | None:
-        """The stream ended before a start: start at the GSF's end (None without a GSF)."""
+        """The stream ended before a start: start at the GSF's end; without a GSF (the course
+        start on a flight too short or too slow for a course), at the first fixes with the
+        heading unknown (None without any fix or pose)."""
         if self.gsf is None:
-            return None
+            return self._legacy(at_end=True)
         self._catch_up(fed)
         return self._decision(StartKind.END)
 
@@ -206,18 +208,41 @@ class Startup:
 
     # ------------------------------------------------------------------ internals
 
-    def _legacy(self) -> StartDecision | None:
+    def _legacy(self, at_end: bool = False) -> StartDecision | None:
         if not (self.fixes or self.poses):
             return None
-        t_last = (self.fixes or self.poses)[-1].t
+        fixes = self.fixes
+        if at_end and fixes:  # start where the fixes start (the whole stream has been seen):
+            # the first window of fixes (anchored at its first), or the first fix alone for a
+            # start at its window's last fix (the filter's)
+            first = fixes[0].t + (self.cfg.window if self.cfg.anchor_first else 0.0)
+            fixes = [f for f in fixes if f.t <= first]
+        t_last = (fixes or self.poses)[-1].t
         win = (self.imu_t >= t_last - self.cfg.window) & (self.imu_t <= t_last)
-        out = try_initialize(self.fixes, self.poses, self.accel_raw[win], self.cfg)
+        out = try_initialize(fixes, self.poses, self.accel_raw[win], self.cfg,
+                             heading_hint=self._heading_hint(t_last, win), force_unknown=at_end)
         if out is None:
             return None
         t0, prior = out
         attach_from = t0 - self.tol if self.cfg.anchor_first else t0 + self.tol
         kind = StartKind.POSE if any(determines_pose(p, self.cfg) for p in self.poses) else StartKind.LEGACY
         return StartDecision(t0=float(t0), prior=prior, attach_from=attach_from, t_newest=float(t_last), kind=kind)
+
+    def _heading_hint(self, t_last: float, win: np.ndarray) -> float | None:
+        """Circular mean of the heading hints [rad] of the measurements captured in the window
+        ending at ``t_last`` that offer one (``heading_hint(world_R_level)``, e.g. a
+        magnetometer sample), with roll and pitch from the window's mean specific force;
+        None when none offers one."""
+        hinting = [m for m in self.others if hasattr(m, "heading_hint")
+                   and t_last - self.cfg.window <= m.t <= t_last]
+        if not hinting or not win.any():
+            return None
+        roll, pitch = roll_pitch_from_accel(self.accel_b[win].mean(axis=0))
+        R_level = pose_from_euler(roll, pitch, 0.0, np.zeros(3))[:3, :3]
+        yaws = [y for y in (m.heading_hint(R_level) for m in hinting) if y is not None and math.isfinite(y)]
+        if not yaws:
+            return None
+        return float(math.atan2(np.mean(np.sin(yaws)), np.mean(np.cos(yaws))))
 
     def _start_gsf(self, f: PositionFix, fed: int) -> None:
         t = self.imu_t

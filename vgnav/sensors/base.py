@@ -246,10 +246,19 @@ class StreamContext:
     Attributes:
         t0_ns: the estimator clock's epoch (first IMU stamp) [ns].
         options: the plug-in's own options (its ``Options`` dataclass), or None for defaults.
+        utc_t0_ns: UNIX time [ns] of that epoch where the stamps are not UNIX time (a log's
+            boot-relative clock whose GNSS gave the UTC of boot), else None (the stamps are
+            UNIX time, as in EuRoC and simulated flights).
     """
 
     t0_ns: int
     options: Any = None
+    utc_t0_ns: int | None = None
+
+    @property
+    def date_ns(self) -> int:
+        """UNIX time [ns] of the epoch: the date for models that need one (the WMM)."""
+        return int(self.t0_ns if self.utc_t0_ns is None else self.utc_t0_ns)
 
 
 @dataclass(frozen=True)

@@ -127,6 +127,28 @@ class MagField:
         """:func:`mag_factor` on the state with ``keys``."""
         return mag_factor(keys, self)
 
+    def heading_hint(self, world_R_level: np.ndarray) -> float | None:
+        """The start-up's heading hint: :func:`tilt_compensated_yaw` of this sample (hard iron
+        taken as zero; the start keeps the yaw sigma of an unknown heading)."""
+        return tilt_compensated_yaw(world_R_level, self.field_body, self.world_field)
+
+
+def tilt_compensated_yaw(world_R_level: np.ndarray, field_body: np.ndarray,
+                         world_field: np.ndarray) -> float | None:
+    """Yaw [rad] (world ENU, from east counter-clockwise) that turns the measured field onto
+    the model field about world up.
+
+    ``world_R_level`` is the body attitude with the right roll and pitch and yaw 0: it takes
+    the body-frame field into a levelled frame, whose horizontal direction differs from the
+    model's horizontal field (declination included) by the yaw. None when either horizontal
+    field is too weak to give a direction (< 1 uT, e.g. near a magnetic pole).
+    """
+    f_level = np.asarray(world_R_level, float) @ np.asarray(field_body, float)
+    f_w = np.asarray(world_field, float)
+    if np.hypot(f_level[0], f_level[1]) < 1.0 or np.hypot(f_w[0], f_w[1]) < 1.0:
+        return None
+    return float(np.angle(np.exp(1j * (math.atan2(f_w[1], f_w[0]) - math.atan2(f_level[1], f_level[0])))))
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     """[v]x: skew(v) @ w == cross(v, w)."""
@@ -296,7 +318,7 @@ def measurements(mag: MagData, ctx: StreamContext) -> list[MagField]:
 
     The Earth field: ``opts.world_field``, else the WMM at the origin (the stream's
     ``ctx.origin`` if the core provides one, else ``opts.origin``, else the data's) on
-    the date of ``ctx.t0_ns``. Without any origin the magnetometer is skipped with a warning.
+    the date of ``ctx.date_ns`` (a log's UTC of boot when it has one). Without any origin the magnetometer is skipped with a warning.
     """
     opts = ctx.options if ctx.options is not None else MagOptions()
     if not opts.use or len(mag.stamps_ns) == 0:
@@ -310,7 +332,7 @@ def measurements(mag: MagData, ctx: StreamContext) -> list[MagField]:
                           "so the Earth field cannot be taken from the World Magnetic Model; give "
                           "MagOptions(origin=...) or MagOptions(world_field=...)")
             return []
-        f_w = world_field_of(origin, ctx.t0_ns)
+        f_w = world_field_of(origin, getattr(ctx, "date_ns", ctx.t0_ns))
     sigma = float(mag.sigma if mag.sigma is not None else opts.default_sigma)
     hard_iron = finite_vector(opts.hard_iron, 3, "MagOptions.hard_iron")
     z = np.asarray(mag.field_body, float).reshape(-1, 3) - hard_iron
