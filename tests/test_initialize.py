@@ -2,13 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
-from gtsam.symbol_shorthand import B, V, X
 
 from vgnav.estimation.factors import GRAVITY
 from vgnav.estimation.initialize import InitConfig, pose_from_euler, roll_pitch_from_accel, try_initialize
@@ -205,91 +201,3 @@ def test_only_a_pose_that_pins_every_axis_starts_the_estimator():
     pose = LandmarkPoseFix(t=2.0, world_T_body=T, cov=tight)
     t0, prior = try_initialize([], [compass, pose], _level_accel(), InitConfig())
     assert t0 == 2.0 and np.allclose(prior.world_T_body, T) and max(prior.sigma_pos) == pytest.approx(0.5)
-
-
-@pytest.mark.parametrize("roll,pitch,yaw", [(0.0, 0.0, 0.7), (0.0, -np.pi / 2 + 0.01, 0.3), (0.4, 0.2, -2.0)])
-def test_world_axes_prior_puts_the_heading_sigma_about_world_up(roll, pitch, yaw):
-    """A start from fixes states tilt / tilt / heading sigmas about east / north / up. Through
-    the Pose3 prior (body-frame tangent) the world-frame attitude covariance R Sigma_b R^T
-    must be diag(sigma^2), whatever the mounting: with an IMU mounted x-up (pitch -90 deg,
-    EuRoC) a body-axes prior would put the 1 rad "yaw" sigma on a horizontal axis and pin
-    the heading with a tilt sigma. Checked against gtsam.Marginals of the prior alone."""
-    import gtsam
-
-    from vgnav.estimation.factors import PriorAxes, StatePrior, prior_factors
-
-    T = pose_from_euler(roll, pitch, yaw, np.array([1.0, 2.0, 3.0]))
-    sig_rot, sig_pos = (0.05, 0.08, 1.0), (2.0, 3.0, 4.0)
-    world = StatePrior(world_T_body=T, v_world=np.zeros(3), sigma_rot=sig_rot, sigma_pos=sig_pos,
-                       axes=PriorAxes.WORLD)
-    for prior, expect_world in ((world, True), (replace(world, axes=PriorAxes.BODY), False)):
-        g = prior_factors(0, prior)
-        v = gtsam.Values()
-        v.insert(X(0), gtsam.Pose3(T))
-        v.insert(V(0), np.zeros(3))
-        v.insert(B(0), gtsam.imuBias.ConstantBias())
-        cov_b = gtsam.Marginals(g, v).marginalCovariance(X(0))  # [rot, trans], body axes
-        R = T[:3, :3]
-        rot_w, pos_w = R @ cov_b[:3, :3] @ R.T, R @ cov_b[3:, 3:] @ R.T
-        if expect_world:
-            np.testing.assert_allclose(rot_w, np.diag(np.square(sig_rot)), atol=1e-9)
-            np.testing.assert_allclose(pos_w, np.diag(np.square(sig_pos)), atol=1e-9)
-        else:
-            np.testing.assert_allclose(cov_b, np.diag(np.square(np.r_[sig_rot, sig_pos])), atol=1e-9)
-
-
-def test_a_start_from_fixes_states_its_sigmas_in_world_axes():
-    """The course start on an x-up IMU (EuRoC's mounting): pitch -90 deg, heading = course,
-    the sigmas about world axes (the heading's the widest)."""
-    from vgnav.estimation.factors import PriorAxes
-
-    fixes = _fixes(np.arange(0.0, 6.0, 0.5), [0.0, 0.0, 10.0], [3.0, 0.0, 0.0])
-    t0, prior = try_initialize(fixes, [], np.tile([GRAVITY, 0.0, 0.0], (20, 1)), InitConfig())
-    assert prior.axes is PriorAxes.WORLD
-    R = prior.world_T_body[:3, :3]
-    np.testing.assert_allclose(R[:, 0], [0.0, 0.0, 1.0], atol=1e-9)      # body x points up
-    assert prior.sigma_rot[2] > prior.sigma_rot[0]
-
-
-NO_FIX_T, NO_FIX_P = np.empty(0), np.empty((0, 3))
-
-
-def _imu_at_rest(R, bias, seconds=6.0, rate=200.0, vib=1.2, seed=0):
-    """Samples of an IMU at rest with attitude R (world_R_imu): gyro = bias + noise, accel =
-    R^T (0, 0, g) + vibration-sized noise [m/s^2]."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(0.0, seconds, 1.0 / rate)
-    gyro = np.asarray(bias) + rng.normal(0.0, 0.05, (t.size, 3))
-    accel = R.T @ np.array([0.0, 0.0, GRAVITY]) + rng.normal(0.0, vib, (t.size, 3))
-    return t, gyro, accel
-
-
-@pytest.mark.parametrize("euler", [(0.3, 0.02, -0.01), (0.0, -np.pi / 2 + 0.4, 0.0)])
-def test_gyro_bias_at_rest_reads_the_horizontal_bias(euler):
-    """Closed form: at rest (level, or mounted x-up like EuRoC's IMU, with 1.2 m/s^2 of
-    vibration) the reading about the horizontal axes is the bias; the vertical part is
-    removed (it cannot be told from a slow turn). Then the IMU starts tilting at 5 deg/s:
-    the rest span ends there, and nothing before it is used (causal)."""
-    from vgnav.estimation.initialize import gyro_bias_at_rest
-
-    R = Rotation.from_euler("ZYX", euler).as_matrix()
-    bias = np.array([0.03, -0.02, 0.07])
-    t, g, a = _imu_at_rest(R, bias)
-    rest = gyro_bias_at_rest(t, g, a, t[-1] + 1e-3, NO_FIX_T, NO_FIX_P)
-    up = R.T @ np.array([0.0, 0.0, 1.0])
-    want = bias - (bias @ up) * up
-    assert rest is not None and rest.span >= 2.9   # the first 3 s (boot calibration)
-    np.testing.assert_allclose(rest.bias, want, atol=6e-3)  # gyro noise 0.05 rad/s: mean to 0.0014 (1 sigma)
-    assert rest.sigma < 0.02   # the 1.2 m/s^2 vibration over 3 s: 0.013 rad/s could go unseen
-    # a tilting IMU (5 deg/s about a horizontal axis) is not at rest
-    t2 = np.arange(0.0, 6.0, 1.0 / 200.0)
-    tilt = [Rotation.from_euler("ZYX", [euler[0], euler[1] + np.radians(5.0) * s, euler[2]]).as_matrix() for s in t2]
-    a2 = np.array([Ri.T @ np.array([0.0, 0.0, GRAVITY]) for Ri in tilt])
-    assert gyro_bias_at_rest(t2, np.tile(bias, (t2.size, 1)), a2, 6.0, NO_FIX_T, NO_FIX_P) is None
-    # too short a span before t_end
-    assert gyro_bias_at_rest(t, g, a, 1.5, NO_FIX_T, NO_FIX_P) is None
-    # fixes that move at 3 m/s (sigma 0.5 m): not at rest, whatever the accelerometer says
-    ft = np.arange(0.0, 6.0, 0.5)
-    fp = np.column_stack([3.0 * ft, np.zeros_like(ft), np.zeros_like(ft)])
-    assert gyro_bias_at_rest(t, g, a, t[-1] + 1e-3, ft, fp, 0.5) is None
-    assert gyro_bias_at_rest(t, g, a, t[-1] + 1e-3, ft, np.zeros_like(fp), 0.5) is not None

@@ -15,7 +15,6 @@ barometer bias ``z``) and build their own factors in their modules.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
 
 import gtsam
 import numpy as np
@@ -235,13 +234,6 @@ def binary_factor(i: int, j: int, m) -> gtsam.NonlinearFactor:
     return m.factor(StateKeys(i), StateKeys(j))
 
 
-class PriorAxes(Enum):
-    """The axes a :class:`StatePrior`'s attitude and position sigmas are about."""
-
-    BODY = "body"    # the body's axes (Pose3's own tangent): a pose measurement's covariance
-    WORLD = "world"  # world east, north, up: tilt, tilt, heading of a start from fixes
-
-
 @dataclass(frozen=True)
 class StatePrior:
     """Prior on the first state: mean and standard deviations.
@@ -249,17 +241,10 @@ class StatePrior:
     Attributes:
         world_T_body: 4x4 initial pose.
         v_world: initial velocity [m/s].
-        sigma_rot: attitude sigma per axis [rad] about the axes of ``axes``.
-        sigma_pos: position sigma per axis [m] along the axes of ``axes``.
+        sigma_rot: attitude sigma per axis [rad] (roll, pitch, yaw about body axes).
+        sigma_pos: position sigma per axis [m].
         sigma_vel: velocity sigma [m/s].
-        axes: BODY: (roll, pitch, yaw) about the body's axes, as Pose3's tangent; WORLD:
-            about east, north, up (a heading sigma is about world up whatever the IMU's
-            mounting: an IMU mounted x-up, as EuRoC's, has its body z horizontal, and a body
-            "yaw" sigma there would free a tilt and pin the heading).
         sigma_accel_bias, sigma_gyro_bias: initial bias sigmas [m/s^2], [rad/s].
-        gyro_bias: prior mean of the gyroscope bias (IMU frame) [rad/s], e.g. measured at
-            rest before the start (:func:`vgnav.estimation.initialize.gyro_bias_at_rest`).
-        gyro_bias_sigmas: per-axis gyroscope bias sigmas [rad/s] (None: ``sigma_gyro_bias``).
 
     Nuisance blocks (the barometer bias, ...) take their priors from their
     :class:`~vgnav.sensors.base.StateBlock`; ``block_means`` (letter -> mean) replaces a
@@ -274,39 +259,17 @@ class StatePrior:
     sigma_accel_bias: float = 0.1
     sigma_gyro_bias: float = 0.01
     block_means: dict = field(default_factory=dict)
-    axes: PriorAxes = PriorAxes.BODY
-    gyro_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gyro_bias_sigmas: tuple[float, float, float] | None = None
-
-    def bias(self) -> gtsam.imuBias.ConstantBias:
-        """Prior mean of the IMU bias (accelerometer zero, gyroscope ``gyro_bias``; IMU frame)."""
-        return gtsam.imuBias.ConstantBias(np.zeros(3), np.asarray(self.gyro_bias, float))
-
-    def bias_sigmas(self) -> np.ndarray:
-        """(6,) prior sigmas of the bias [accel m/s^2 x3, gyro rad/s x3]."""
-        g = [self.sigma_gyro_bias] * 3 if self.gyro_bias_sigmas is None else list(self.gyro_bias_sigmas)
-        return np.r_[[self.sigma_accel_bias] * 3, g].astype(float)
-
-    def pose_noise(self) -> gtsam.noiseModel.Base:
-        """Noise model of the Pose3 prior in Pose3's tangent ``[rotation, translation]``, both
-        in body axes (right perturbation ``T Exp(xi)``: ``xi_body = R^T xi_world``)."""
-        sig = np.r_[self.sigma_rot, self.sigma_pos].astype(float)
-        if self.axes is PriorAxes.BODY:
-            return gtsam.noiseModel.Diagonal.Sigmas(sig)
-        R = np.asarray(self.world_T_body, float)[:3, :3]
-        cov = np.zeros((6, 6))
-        cov[:3, :3] = R.T @ np.diag(sig[:3] ** 2) @ R
-        cov[3:, 3:] = R.T @ np.diag(sig[3:] ** 2) @ R
-        return gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T))
 
 
 def prior_factors(i: int, prior: StatePrior, blocks: tuple[StateBlock, ...] = ()) -> gtsam.NonlinearFactorGraph:
     """Priors on X(i), V(i), B(i) and on each nuisance block at state i."""
     g = gtsam.NonlinearFactorGraph()
-    g.add(gtsam.PriorFactorPose3(X(i), gtsam.Pose3(prior.world_T_body), prior.pose_noise()))
+    sig = np.r_[prior.sigma_rot, prior.sigma_pos]
+    g.add(gtsam.PriorFactorPose3(X(i), gtsam.Pose3(prior.world_T_body), gtsam.noiseModel.Diagonal.Sigmas(sig)))
     g.add(gtsam.PriorFactorVector(V(i), np.asarray(prior.v_world, float),
                                   gtsam.noiseModel.Isotropic.Sigma(3, prior.sigma_vel)))
-    g.add(gtsam.PriorFactorConstantBias(B(i), prior.bias(), gtsam.noiseModel.Diagonal.Sigmas(prior.bias_sigmas())))
+    bsig = np.r_[[prior.sigma_accel_bias] * 3, [prior.sigma_gyro_bias] * 3]
+    g.add(gtsam.PriorFactorConstantBias(B(i), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bsig)))
     for b in blocks:
         g.add(b.prior_factor(i, mean=prior.block_means.get(b.letter)))
     return g

@@ -30,7 +30,7 @@ from enum import Enum
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from vgnav.estimation.factors import GRAVITY, PriorAxes, StatePrior
+from vgnav.estimation.factors import StatePrior
 from vgnav.estimation.measurements import LandmarkPoseFix, PositionFix
 from vgnav.estimation.yaw_gsf_types import YawGsfConfig
 
@@ -88,9 +88,6 @@ class InitConfig:
             ``UNKNOWN_YAW_SIGMA``) and leave it to the estimator: the smoothers re-linearise and
             the filter starts as a smoother (EuRoC V1_01, a slow flight: batch 0.31-0.44 m RMSE
             from a yaw 0 or 1.5 rad off, where ``vgnav run`` had refused to start). None: wait.
-        gyro_bias_at_rest: the start's gyroscope-bias prior is centred on the horizontal
-            reading of the longest span at rest before it (:func:`gyro_bias_at_rest`), its
-            sigma at least three times what that test could miss; False: zero mean.
     """
 
     window: float = 3.0
@@ -112,7 +109,6 @@ class InitConfig:
     gsf_min_yaw_sigma_deg: float = 1.0
     gsf_timeout_s: float = 20.0
     unknown_heading_after_s: float | None = 20.0
-    gyro_bias_at_rest: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.heading, HeadingInit):
@@ -128,121 +124,6 @@ class InitConfig:
             v = getattr(self, k)
             if not (np.isfinite(v) and 0.0 < v < 180.0):
                 raise ValueError(f"{k} must lie in (0, 180) deg, got {v!r}")
-
-
-REST_BLOCK_S = 1.0
-"""Length of the blocks :func:`gyro_bias_at_rest` compares [s]."""
-REST_MIN_SPAN_S = 2.0
-"""Shortest span at rest :func:`gyro_bias_at_rest` uses [s]."""
-
-
-@dataclass(frozen=True)
-class RestGyroBias:
-    """The horizontal gyroscope bias read at rest (:func:`gyro_bias_at_rest`).
-
-    Attributes:
-        bias: (3,) mean gyroscope reading with its component along gravity removed [rad/s]
-            (IMU frame).
-        sigma: largest horizontal rotation rate the rest test could have missed [rad/s].
-        span: length of the span at rest [s].
-    """
-
-    bias: np.ndarray
-    sigma: float
-    span: float
-
-
-REST_MAX_SPEED = 0.5
-"""Largest speed of the fixes' line fit over a span at rest [m/s]."""
-REST_MAX_SPAN_S = 3.0
-"""Longest span at rest :func:`gyro_bias_at_rest` uses [s] (an autopilot's boot calibration)."""
-
-
-def gyro_bias_at_rest(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, t_end: float,
-                      fix_t: np.ndarray, fix_p: np.ndarray, fix_sigma: float = 0.0, block_s: float = REST_BLOCK_S,
-                      min_span_s: float = REST_MIN_SPAN_S, max_span_s: float = REST_MAX_SPAN_S,
-                      max_speed: float = REST_MAX_SPEED) -> RestGyroBias | None:
-    """The gyroscope bias about the horizontal axes, read over the span at rest that starts
-    the stream, at most ``max_span_s`` and before ``t_end`` (None without one of ``min_span_s``).
-
-    At rest the gyroscope reads its bias (plus the Earth rate, 7e-5 rad/s), which is what an
-    autopilot's gyro calibration at boot measures. The span is a run of ``block_s`` blocks
-    whose mean specific force stays, in direction and size, within three times what the
-    samples' own scatter (noise, vibration: they average out) allows plus 0.1 deg / 0.05
-    m/s^2 of the run's first block, and within 0.5 m/s^2 of gravity: over it the IMU did
-    not turn about a horizontal axis by more than that tolerance, so a steady horizontal
-    reading above ``tolerance / span`` is bias. About the vertical, rest cannot be told
-    from a slow turn: that component is removed. The accelerometer alone cannot tell rest
-    from a multirotor's coordinated turn (its thrust, and so the specific force, stays along
-    body z while the body turns): only the rest that starts the stream counts (before take-off,
-    as an autopilot's boot calibration), at most ``max_span_s``, and the line fit of the fixes
-    inside it (if three or more) must move slower than ``max_speed`` plus twice its own sigma (spans later in simulated flights passed the
-    accelerometer test in slow turns and gave 0.01-0.02 rad/s "biases"). Real IMUs need it: EuRoC's ADIS16448
-    reads 0.02 and 0.08 rad/s about its two horizontal axes (7 and 25 sigma of the default
-    prior), and the smoothers traded them for a 1 deg/s heading drift.
-
-    Args:
-        t: (N,) IMU sample times [s]. gyro, accel: (N, 3) [rad/s], [m/s^2] (IMU frame).
-        t_end: only samples before this time are used [s] (causal).
-        fix_t, fix_p: capture times [s] and world positions (N, 3) [m] of the fixes so far.
-        fix_sigma: their typical per-axis sigma [m].
-        block_s: block length [s]. min_span_s: shortest usable span [s].
-        max_span_s: longest span used [s]. max_speed: largest speed of the fixes over it [m/s].
-    """
-    t = np.asarray(t, float)
-    n_end = int(np.searchsorted(t, t_end, side="left"))
-    if n_end < 16:
-        return None
-    gyro = np.asarray(gyro, float)[:n_end]
-    accel = np.asarray(accel, float)[:n_end]
-    blk = np.floor((t[:n_end] - t[0]) / block_s).astype(np.int64)
-    edges = np.flatnonzero(np.diff(blk)) + 1
-    rows = []  # (block index, start, stop, mean accel, standard error of the mean)
-    for a, b in zip(np.r_[0, edges], np.r_[edges, n_end]):
-        n = b - a
-        if n >= 8 and (t[b - 1] - t[a]) >= 0.8 * block_s:
-            se = float(np.sqrt(np.mean(np.var(accel[a:b], axis=0)) / n))
-            rows.append((int(blk[a]), a, b, accel[a:b].mean(axis=0), se))
-    runs, k = [], 0
-    while k < len(rows):
-        _, a0, _, m0, se0 = rows[k]
-        j = k
-        while j + 1 < len(rows) and rows[j + 1][0] == rows[j][0] + 1:
-            _, _, _, m, se = rows[j + 1]
-            tol = 3.0 * np.hypot(se, se0)
-            g0, g = float(np.linalg.norm(m0)), float(np.linalg.norm(m))
-            ang = float(np.arccos(np.clip(m0 @ m / (g0 * g), -1.0, 1.0)))
-            if abs(g - GRAVITY) > 0.5 or abs(g - g0) > tol + 0.05 or ang > tol / GRAVITY + np.radians(0.1):
-                break
-            j += 1
-        if abs(float(np.linalg.norm(m0)) - GRAVITY) <= 0.5:
-            runs.append((k, j))
-        k = j + 1
-    # only the rest at the stream's start (an autopilot's boot calibration), at most max_span_s
-    if not runs or runs[0][0] != 0 or rows[0][0] != 0:
-        return None
-    k, j = runs[0]
-    j = min(j, k + int(round(max_span_s / block_s)) - 1)
-    a, b = rows[k][1], rows[j][2]
-    span = float(t[b - 1] - t[a])
-    if span < min_span_s:
-        return None
-    fix_t, fix_p = np.asarray(fix_t, float).reshape(-1), np.asarray(fix_p, float).reshape(-1, 3)
-    inside = (fix_t >= t[a]) & (fix_t <= t[b - 1])
-    if inside.sum() >= 3 and np.ptp(fix_t[inside]) > 0:
-        tf = fix_t[inside] - fix_t[inside].mean()
-        coef, res, *_ = np.linalg.lstsq(np.column_stack([np.ones_like(tf), tf]), fix_p[inside], rcond=None)
-        scatter = np.sqrt(np.sum(res) / max(3 * (tf.size - 2), 1)) if np.size(res) else 0.0
-        # slope sigma of the line fit per axis, from the fixes' own sigma or their scatter
-        sigma_v = max(scatter, float(fix_sigma)) / np.sqrt(np.sum(tf ** 2))
-        if float(np.linalg.norm(coef[1])) > max_speed + 2.0 * np.sqrt(3.0) * sigma_v:
-            return None
-    w = gyro[a:b].mean(axis=0)
-    up = accel[a:b].mean(axis=0)
-    up = up / np.linalg.norm(up)
-    se = max(r[4] for r in rows[k:j + 1])
-    tol = 3.0 * np.sqrt(2.0) * se / GRAVITY + np.radians(0.1)
-    return RestGyroBias(bias=w - (w @ up) * up, sigma=float(tol / span), span=span)
 
 
 def roll_pitch_from_accel(accel_mean: np.ndarray) -> tuple[float, float]:
@@ -387,4 +268,4 @@ def try_initialize(fixes: list[PositionFix], poses: list[LandmarkPoseFix], accel
         sigma_p, sigma_v, sigma_yaw = max(sig, sigma_p), max(3.0, sigma_v), max(0.5, sigma_yaw)
     T = pose_from_euler(roll, pitch, yaw, p0)
     return t_start, StatePrior(world_T_body=T, v_world=v0, sigma_rot=(sigma_tilt, sigma_tilt, sigma_yaw),
-                              sigma_pos=(sigma_p,) * 3, sigma_vel=float(sigma_v), axes=PriorAxes.WORLD, **sig_b)
+                              sigma_pos=(sigma_p,) * 3, sigma_vel=float(sigma_v), **sig_b)

@@ -26,17 +26,16 @@ units. See docs/yaw-alignment.md.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
 
-from vgnav.estimation.factors import PriorAxes, StatePrior
+from vgnav.estimation.factors import StatePrior
 from vgnav.estimation.initialize import (
     HeadingInit,
     InitConfig,
     determines_pose,
-    gyro_bias_at_rest,
     pose_from_euler,
     roll_pitch_from_accel,
     try_initialize,
@@ -112,9 +111,6 @@ class Startup:
         self.gyro_b = np.asarray(gyro, float) @ R.T
         self.accel_b = np.asarray(accel, float) @ R.T
         self.accel_raw = np.asarray(accel, float)
-        self.gyro_raw = np.asarray(gyro, float)
-        self.rest_bias = None
-        """The gyroscope bias read at rest that the start used (RestGyroBias), if any."""
         self.output_interval = float(output_interval)
         self.tol = float(attach_tolerance)
         self.fixes: list[PositionFix] = []
@@ -230,24 +226,7 @@ class Startup:
         t0, prior = out
         attach_from = t0 - self.tol if self.cfg.anchor_first else t0 + self.tol
         kind = StartKind.POSE if any(determines_pose(p, self.cfg) for p in self.poses) else StartKind.LEGACY
-        return StartDecision(t0=float(t0), prior=self._with_rest_bias(prior, t0), attach_from=attach_from,
-                             t_newest=float(t_last), kind=kind)
-
-    def _with_rest_bias(self, prior: StatePrior, t0: float) -> StatePrior:
-        """``prior`` with the gyroscope bias read at rest before ``t0`` as its mean
-        (:func:`~vgnav.estimation.initialize.gyro_bias_at_rest`; ``InitConfig.gyro_bias_at_rest``),
-        the sigma at least three times what the rest test could have missed."""
-        if not self.cfg.gyro_bias_at_rest:
-            return prior
-        fix_t = np.array([f.t for f in self.fixes], float)
-        fix_p = np.array([f.p_world for f in self.fixes], float).reshape(-1, 3)
-        fix_sigma = float(np.sqrt(np.mean([_mean_variance(f.cov) for f in self.fixes]))) if self.fixes else 0.0
-        rest = gyro_bias_at_rest(self.imu_t, self.gyro_raw, self.accel_raw, t0 + self.tol, fix_t, fix_p, fix_sigma)
-        if rest is None:
-            return prior
-        self.rest_bias = rest
-        sig = max(float(prior.sigma_gyro_bias), 3.0 * rest.sigma)
-        return replace(prior, gyro_bias=tuple(float(x) for x in rest.bias), gyro_bias_sigmas=(sig,) * 3)
+        return StartDecision(t0=float(t0), prior=prior, attach_from=attach_from, t_newest=float(t_last), kind=kind)
 
     def _heading_hint(self, t_last: float, win: np.ndarray) -> float | None:
         """Circular mean of the heading hints [rad] of the measurements captured in the window
@@ -321,13 +300,7 @@ class Startup:
         sv = float(np.sqrt(np.max(np.diag(st.cov_v))))
         prior = StatePrior(world_T_body=T, v_world=np.asarray(st.v_world, float), sigma_rot=(0.05, 0.05, yaw_sigma),
                            sigma_pos=tuple(float(x) for x in np.maximum(sp, 0.3)), sigma_vel=max(sv, 0.1),
-                           sigma_accel_bias=cfg.sigma_accel_bias, sigma_gyro_bias=cfg.sigma_gyro_bias,
-                           axes=PriorAxes.WORLD)
-        return StartDecision(t0=float(st.t), prior=self._with_rest_bias(prior, st.t), attach_from=float(st.t) + self.tol,
+                           sigma_accel_bias=cfg.sigma_accel_bias, sigma_gyro_bias=cfg.sigma_gyro_bias)
+        return StartDecision(t0=float(st.t), prior=prior, attach_from=float(st.t) + self.tol,
                              t_newest=float(self._last_aid), kind=kind)
 
-
-def _mean_variance(cov) -> float:
-    """Mean per-axis variance of a fix covariance (3x3, or its (3,) diagonal) [m^2]."""
-    c = np.asarray(cov, float)
-    return float(np.mean(np.diag(c)) if c.ndim == 2 else np.mean(c))

@@ -383,7 +383,7 @@ class StateTimeline:
         for f in prior_graph_factors(i, prior, self.cfg.blocks):
             self.add_factor(upd, f)
         nav = gtsam.NavState(gtsam.Pose3(prior.world_T_body), np.asarray(prior.v_world, float))
-        self._insert_values(upd, i, nav, StateEstimate(nav, prior.bias(),
+        self._insert_values(upd, i, nav, StateEstimate(nav, gtsam.imuBias.ConstantBias(),
                                                        dict(prior.block_means)))
         dt = 1.0 / self.cfg.keyframe_rate_hz
         self._t_start, self._n_keyframe = t, 1
