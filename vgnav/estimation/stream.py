@@ -85,7 +85,7 @@ def flight_stream(flight: Flight, opts: StreamOptions = StreamOptions()) -> Meas
                 continue
             meas.append(PositionFix(t=float(tc[k]), p_world=fx.position[k], cov=np.asarray(fx.sigma[k]) ** 2,
                                     arrival=float(ta[k]), robust=opts.robust_fixes))
-    utc_boot = (flight.extra.get("log") or {}).get("utc_at_boot_ns") if isinstance(flight.extra, dict) else None
+    utc_boot = (flight.extra.get("log") or {}).get("utc_at_boot_ns")  # a log's GNSS UTC of boot, if any
     utc_t0 = None if utc_boot is None else int(t0) + int(utc_boot)
     for plug in PLUGINS:
         data = flight.sensor(plug.name)
